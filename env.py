@@ -31,7 +31,23 @@ LAYOUTS = {
     "a": EDGES_TOP_BOTTOM + tuple(f"rf_arm{k}_{s}" for k in (1, 2, 3, 4) for s in "lr"),  # Fig. 3a
     "b": EDGES_TOP_BOTTOM + tuple(f"rf_tip{k}" for k in (1, 2, 3, 4)),                   # Fig. 3b
 }
-REWARDS = ("paper",)
+REWARDS = ("paper", "improved")
+ACTIONS = ("rotor", "hover")  # rotor: a in [0, 1] (IV.A); hover: u in [-1, 1] around hover
+OBS_EXTRAS = ("prev_action", "range_delta", "velocity")  # optional memory, after the 29
+
+# ---- past the paper (V.C, VI): weights of the improved reward, per decision
+IMPROVED_WEIGHTS = {
+    "alive": 1.0,              # + per decision survived: a crash then costs the future
+    "orientation": 1.0,        # x eq. (7)
+    "ranges": 0.05,            # x eq. (8): -0.7 per ray within 1 m instead of -14
+    "collision": 50.0,         # eq. (9) rescaled from 5000 so rewards stay of order 1
+    "yaw_rate": 0.01,          # x omega_z^2 (V.C: yaw was left free and the agent spun)
+    "angular_velocity": 0.01,  # x (omega_x^2 + omega_y^2) (V.C)
+    "linear_velocity": 0.1,    # x |v|^2 (V.C)
+    "action": 0.05,            # x |u|^2: stay near hover
+    "action_change": 0.1,      # x |u - u_prev|^2: no bang-bang
+}
+HOVER_AUTHORITY = 0.15         # action="hover": rotor = 0.34 + 0.15 u, u in [-1, 1]
 
 # Fixed input scaling used by the agent instead of the authors' BatchNorm (PAPER.md):
 # R is already in [-1, 1]; acceleration / 10 m/s^2; angular velocity / 10 rad/s;
@@ -60,6 +76,42 @@ def paper_reward_terms(roll, pitch, ranges, collided, penalty):
     return {"orientation": orientation_reward(roll, pitch),
             "ranges": range_reward(ranges),
             "collision": collision_reward(collided, penalty)}
+
+
+# ---- the improved reward (past the paper): the paper's terms rescaled, plus V.C's fixes
+def yaw_rate_penalty(angvel, w):
+    """V.C: yaw was not in eq. (7) and the agent spun; penalise the yaw rate (rad/s)."""
+    return -w * angvel[2] ** 2
+
+
+def angular_velocity_penalty(angvel, w):
+    """V.C: penalise roll and pitch rates (rad/s, body frame)."""
+    return -w * (angvel[0] ** 2 + angvel[1] ** 2)
+
+
+def linear_velocity_penalty(vel, w):
+    """V.C: penalise speed (m/s): a calm hover, not a wanderer."""
+    return -w * float(vel @ vel)
+
+
+def action_penalty(u, u_prev, w_size, w_change):
+    """Size of the command around hover and its change since the last decision."""
+    du = u - u_prev
+    return -w_size * float(u @ u), -w_change * float(du @ du)
+
+
+def improved_reward_terms(roll, pitch, ranges, collided, vel, angvel, u, u_prev):
+    """The improved reward's terms by name; their sum is the reward (weights above)."""
+    w = IMPROVED_WEIGHTS
+    size, change = action_penalty(u, u_prev, w["action"], w["action_change"])
+    return {"alive": w["alive"],
+            "orientation": w["orientation"] * orientation_reward(roll, pitch),
+            "ranges": w["ranges"] * range_reward(ranges),
+            "collision": collision_reward(collided, w["collision"]),
+            "yaw_rate": yaw_rate_penalty(angvel, w["yaw_rate"]),
+            "angular_velocity": angular_velocity_penalty(angvel, w["angular_velocity"]),
+            "linear_velocity": linear_velocity_penalty(vel, w["linear_velocity"]),
+            "action": size, "action_change": change}
 
 
 # ---- small pure helpers
@@ -122,21 +174,31 @@ class Box:
 
 
 class QuadEnv:
-    """Quadrotor in the 9 x 9 x 6 m room; obs s = {R, alpha, omega, d_r} (IV.A), a = rotor commands."""
+    """Quadrotor in the 9 x 9 x 6 m room; obs s = {R, alpha, omega, d_r} (IV.A), a = rotor commands.
+
+    The defaults are the paper's MDP. The other options serve the improved path:
+    action_repeat (decisions every k x 0.01 s), action="hover" (u in [-1, 1] around
+    the hover command) and obs_extras (memory appended after the paper's 29 inputs).
+    """
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
-                 collision_penalty=COLLISION_PENALTY):
-        if reward not in REWARDS:
-            raise ValueError(f"unknown reward {reward!r}: choose from {', '.join(REWARDS)}")
-        if layout not in LAYOUTS:
-            raise ValueError(f"unknown layout {layout!r}: choose from {', '.join(LAYOUTS)}")
-        if int(max_steps) < 1:
-            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-        self.reward_kind, self.layout = reward, layout
+                 collision_penalty=COLLISION_PENALTY, action_repeat=1, action="rotor",
+                 obs_extras=()):
+        for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
+                                     ("action", action, ACTIONS)):
+            if value not in allowed:
+                raise ValueError(f"unknown {name} {value!r}: choose from {', '.join(allowed)}")
+        for extra in obs_extras:
+            if extra not in OBS_EXTRAS:
+                raise ValueError(f"unknown obs_extras {extra!r}: choose from {', '.join(OBS_EXTRAS)}")
+        if int(max_steps) < 1 or int(action_repeat) < 1:
+            raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
+        self.reward_kind, self.layout, self.action_kind = reward, layout, action
         self.max_steps, self.collision_penalty = int(max_steps), float(collision_penalty)
+        self.action_repeat, self.obs_extras = int(action_repeat), tuple(obs_extras)
         self.model = compile_model(layout)
         self.data = mujoco.MjData(self.model)
-        self.dt = self.model.opt.timestep
+        self.dt = self.model.opt.timestep * self.action_repeat   # s per decision
         self._body = self.model.body("quad").id
         self._acc = self.model.sensor("accel").adr[0]
         self._gyro = self.model.sensor("gyro").adr[0]
@@ -146,10 +208,13 @@ class QuadEnv:
         # so one slice of sensordata is the IMU-and-ranges part of the observation
         assert (self._gyro == self._acc + 3 and self._ranges[0] == self._acc + 6
                 and np.all(np.diff(self._ranges) == 1)), "quad.xml sensor order changed"
-        self.obs_dim, self.act_dim = 9 + 3 + 3 + self.n_ranges, self.model.nu  # 29, 4
+        self.act_dim = self.model.nu                                           # 4
+        sizes = {"prev_action": self.act_dim, "range_delta": self.n_ranges, "velocity": 3}
+        self.obs_dim = 9 + 3 + 3 + self.n_ranges + sum(sizes[e] for e in self.obs_extras)  # 29
         big = np.full(self.obs_dim, np.inf)
         self.observation_space = Box(-big, big)
-        self.action_space = Box(np.zeros(self.act_dim), np.ones(self.act_dim))
+        low = 0.0 if action == "rotor" else -1.0
+        self.action_space = Box(np.full(self.act_dim, low), np.ones(self.act_dim))
         self.np_random = None
         self.t = 0
 
@@ -173,25 +238,64 @@ class QuadEnv:
         """Rangefinder readings (n,) in m, capped at 3 m."""
         return readings_to_ranges(self.data.sensordata[self._ranges])
 
+    def rotor_commands(self, action):
+        """The agent's action (4,) -> rotor commands (4,) in [0, 1]."""
+        if self.action_kind == "hover":
+            action = HOVER_COMMAND + HOVER_AUTHORITY * np.minimum(np.maximum(action, -1.0), 1.0)
+        return np.minimum(np.maximum(action, 0.0), 1.0)
+
     def obs_scale(self):
         """Per-input divisors (obs_dim,) that bring each observation block to about [-1, 1]."""
         b = OBS_SCALE_BLOCKS
-        return np.concatenate([np.full(9, b["R"]), np.full(3, b["acc"]), np.full(3, b["gyro"]),
-                               np.full(self.n_ranges, b["ranges"])])
+        blocks = [np.full(9, b["R"]), np.full(3, b["acc"]), np.full(3, b["gyro"]),
+                  np.full(self.n_ranges, b["ranges"])]
+        extra = {"prev_action": np.ones(self.act_dim), "range_delta": np.full(self.n_ranges, 0.05),
+                 "velocity": np.full(3, 2.0)}
+        return np.concatenate(blocks + [extra[e] for e in self.obs_extras])
 
     def kwargs(self):
         """The constructor arguments that rebuild this environment: QuadEnv(**env.kwargs())."""
         return {"reward": self.reward_kind, "layout": self.layout, "max_steps": self.max_steps,
-                "collision_penalty": self.collision_penalty}
+                "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
+                "action": self.action_kind, "obs_extras": list(self.obs_extras)}
+
+    # ---- saving and restoring an episode in flight (for interrupted training runs)
+    def get_state(self):
+        """Everything needed to continue this episode bit for bit, JSON-serialisable."""
+        sig = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(self.model, sig))
+        mujoco.mj_getState(self.model, self.data, physics, sig)
+        return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
+                "u_prev": self._u_prev.tolist(), "ranges_prev": self._ranges_prev.tolist(),
+                "rng": None if self.np_random is None else self.np_random.bit_generator.state}
+
+    def set_state(self, state):
+        """Restore what get_state returned; returns the observation of that moment."""
+        sig = mujoco.mjtState.mjSTATE_INTEGRATION
+        mujoco.mj_setState(self.model, self.data, np.array(state["physics"]), sig)
+        mujoco.mj_forward(self.model, self.data)
+        self.t, self._last_obs = state["t"], np.array(state["obs"])
+        self._u_prev, self._ranges_prev = np.array(state["u_prev"]), np.array(state["ranges_prev"])
+        self._last_info = {"pos": self.position(), "vel": self.velocity(),
+                           "angvel": self.angular_velocity()}
+        self.np_random = np.random.default_rng()
+        if state["rng"] is not None:
+            self.np_random.bit_generator.state = state["rng"]
+        return self._last_obs.copy()
 
     # ---- Gymnasium-style API
     def reset(self, seed=None, options=None):
-        """Start an episode from Table II (default) or Table III (options={"init": "test"})."""
+        """Start an episode from Table II (default) or Table III (options={"init": "test"}).
+
+        options may also fix "pos" (3), "vel" (3), "angvel" (3, body frame), "quat" (4).
+        """
         if seed is not None or self.np_random is None:
             self.np_random = np.random.default_rng(seed)
         options = dict(options or {})
-        init = {"train": INIT_TRAIN, "test": INIT_TEST}[options.pop("init", "train")]
-        state = sample_initial_state(self.np_random, init)
+        init = options.pop("init", "train")
+        if init not in ("train", "test"):
+            raise ValueError(f"unknown init {init!r}: choose from train, test")
+        state = sample_initial_state(self.np_random, INIT_TRAIN if init == "train" else INIT_TEST)
         for key, value in options.items():
             if key not in state:
                 raise ValueError(f"unknown reset option {key!r}: choose from init, {', '.join(state)}")
@@ -202,28 +306,34 @@ class QuadEnv:
         d.qvel[0:3], d.qvel[3:6] = state["vel"], state["angvel"]
         mujoco.mj_forward(self.model, d)
         self.t = 0
+        self._u_prev = np.zeros(self.act_dim)   # as if the last command were hover
+        self._ranges_prev = self.ranges()
         obs = self._observation()
-        return obs, self._info(obs, collided=False, unstable=False)
+        return obs, self._info(obs, self._u_prev, collided=False, unstable=False)
 
     def step(self, action):
-        """Apply rotor commands (4,) in [0, 1] for one control step of 0.01 s."""
+        """Apply an action (4,) for action_repeat x 0.01 s: rotor commands in [0, 1]
+        (action="rotor", the paper) or u in [-1, 1] around hover (action="hover")."""
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.act_dim,):
             raise ValueError(f"action must have shape ({self.act_dim},), got {a.shape}")
         if not math.isfinite(a.sum()):
             raise ValueError(f"action must be finite, got {a}")
-        np.minimum(np.maximum(a, 0.0), 1.0, out=self.data.ctrl)
-        unstable = not self._advance()
+        self.data.ctrl[:] = self.rotor_commands(a)
+        u = (self.data.ctrl - HOVER_COMMAND) / HOVER_AUTHORITY   # the command around hover
+        collided = unstable = False
+        for _ in range(self.action_repeat):
+            unstable = not self._advance()
+            collided = unstable or self.data.ncon > 0 or not inside_room(self.data.qpos)
+            if collided:
+                break
         self.t += 1
-        if unstable:  # a diverged state is never returned: keep the last good reading
-            obs, collided = self._last_obs, True
-        else:
-            obs = self._observation()
-            collided = self.data.ncon > 0 or not inside_room(self.data.qpos)
-        info = self._info(obs, collided, unstable)
+        # a diverged state is never returned: keep the last good reading
+        obs = self._last_obs if unstable else self._observation()
+        info = self._info(obs, u, collided, unstable)
         reward = sum(info["reward_terms"].values())  # eq. (10) = (7) + (8) + (9)
         terminated = collided
-        truncated = self.t >= self.max_steps and not terminated
+        truncated = self.t * self.action_repeat >= self.max_steps and not terminated
         return obs, reward, terminated, truncated, info
 
     # ---- internals
@@ -246,23 +356,38 @@ class QuadEnv:
         return bool(v @ v < 1e12)  # False for NaN too
 
     def _observation(self):
-        """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A; SI units."""
+        """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A, SI units; then extras."""
         d = self.data
         obs = np.concatenate((d.xmat[self._body], d.sensordata[self._acc:]))  # (9 + 3 + 3 + n,)
         obs[15:] = readings_to_ranges(obs[15:])
+        if self.obs_extras:
+            obs = np.concatenate([obs] + [self._extra(e, obs[15:]) for e in self.obs_extras])
         self._last_obs = obs  # kept so that a diverged step can report the last finite reading
         return obs
 
-    def _info(self, obs, collided, unstable):
+    def _extra(self, name, ranges):
+        """One block of memory for the observation (the paper's has none)."""
+        if name == "prev_action":
+            return self._u_prev
+        if name == "range_delta":
+            return ranges - self._ranges_prev
+        return self.rotation().T @ self.data.qvel[0:3]   # "velocity": body frame, m/s
+
+    def _info(self, obs, u, collided, unstable):
+        """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover."""
         roll, pitch, yaw = euler_zyx(obs[:9].reshape(3, 3))
-        ranges = obs[15:]
-        terms = paper_reward_terms(roll, pitch, ranges, collided, self.collision_penalty)
+        ranges = obs[15:15 + self.n_ranges]
         if unstable:  # the physics holds NaN: report where it last was
             pos, vel, angvel = (self._last_info[k] for k in ("pos", "vel", "angvel"))
         else:
             pos, vel, angvel = self.position(), self.velocity(), self.angular_velocity()
+        if self.reward_kind == "paper":
+            terms = paper_reward_terms(roll, pitch, ranges, collided, self.collision_penalty)
+        else:
+            terms = improved_reward_terms(roll, pitch, ranges, collided, vel, angvel, u, self._u_prev)
+        self._u_prev, self._ranges_prev = u, ranges
         self._last_info = {"reward_terms": terms, "roll": roll, "pitch": pitch, "yaw": yaw,
-                "ranges": ranges, "pos": pos, "vel": vel, "angvel": angvel,
-                "collided": bool(collided),
-                "unstable": bool(unstable), "ncon": int(self.data.ncon), "t": self.t}
+                           "ranges": ranges, "pos": pos, "vel": vel, "angvel": angvel,
+                           "collided": bool(collided), "unstable": bool(unstable),
+                           "ncon": int(self.data.ncon), "t": self.t}
         return self._last_info
