@@ -1,0 +1,401 @@
+"""Evaluate a trained policy as the paper does (IV.C, V.B): python evaluate.py
+
+10 test episodes from Table III starts on fixed seeds, for the agent and for a random
+controller (rotor commands ~ N(0.5, 0.3), V.B) on the same seeds; figures analogous
+to Fig. 7 and Fig. 8, rotor commands over time, and one table in the terminal.
+"""
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+import ddpg_numpy as dd
+import env as quadenv
+
+TEST_SEEDS = 1000              # test episode i uses seed 1000 + i (Table III starts)
+WALL_SEEDS = 2000              # wall scenario episode i uses seed 2000 + i
+EPISODES = {"test": 10, "wall": 50}    # IV.C: 10 test runs; the wall scenario: 50
+RANDOM_MEAN, RANDOM_STD = 0.5, 0.3     # V.B: the random controller's N(0.5, 0.3)
+WALL_DISTANCE, WALL_SPEED = 1.5, 1.0   # wall scenario: start 1.5 m away, flying at it at 1 m/s
+PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained", "improved.npz")
+CONTROLLERS = ("agent", "random", "pd")
+
+
+def fail(msg):
+    print(f"evaluate.py: error: {msg}", file=sys.stderr)
+    sys.exit(2)
+
+
+# ---- controllers: obs (S,) -> action (4,); each comes with the environment it flies in
+def agent_controller(agent):
+    """The trained deterministic policy mu(s), no noise."""
+    return lambda obs: agent.act(obs)
+
+
+def random_controller(rng):
+    """V.B: each rotor command ~ N(0.5, 0.3), clipped to [0, 1] by the environment."""
+    return lambda obs: rng.normal(RANDOM_MEAN, RANDOM_STD, 4)
+
+
+# PD gains, hand-tuned on Table III starts (not on the test seeds' outcome)
+PD = {"att_p": 0.6, "att_d": 0.08, "yaw_d": 0.05, "z_p": 0.12, "z_d": 0.15,
+      "wall_p": 0.25, "vel_d": 0.8, "max_tilt": 0.3, "z_ref": 3.0}
+
+
+def pd_controller(dt, layout="a"):
+    """Cascade PD from the observation only (the classical baseline of the related work):
+    height from the down/up rangefinders, walls from the four plate-edge rangefinders,
+    attitude from R, rates from the gyro. Rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y."""
+    g, k, memory = 9.81, PD, {}
+
+    def act(obs):
+        R, omega, r = obs[:9].reshape(3, 3), obs[12:15], obs[15:21]  # r: +x -x +y -y up down
+        roll, pitch, _ = quadenv.euler_zyx(R)
+        tilt = R[2, 2]                                        # cos of the tilt
+        z = r[5] * tilt if r[5] < 2.9 else (6.0 - r[4] * tilt if r[4] < 2.9 else k["z_ref"])
+        prev = memory.get("prev", (z, r))
+        vz = (z - prev[0]) / dt                               # height rate from the ranges
+        # velocity toward each wall from the change of its range; 0 where nothing is seen
+        seen = (r[:4] < 2.9) & (prev[1][:4] < 2.9)
+        dr = np.where(seen, (r[:4] - prev[1][:4]) / dt, 0.0)
+        vx, vy = (dr[1] - dr[0]) / 2, (dr[3] - dr[2]) / 2
+        memory["prev"] = (z, r.copy())
+        # outer loop: push away from near walls, damp the seen velocity
+        ax = k["wall_p"] * (r[0] - r[1]) - k["vel_d"] * vx
+        ay = k["wall_p"] * (r[2] - r[3]) - k["vel_d"] * vy
+        pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
+        roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
+        # inner loop: attitude PD, yaw-rate damping, height PD on the collective
+        tau_r = k["att_p"] * (roll_ref - roll) - k["att_d"] * omega[0]
+        tau_p = k["att_p"] * (pitch_ref - pitch) - k["att_d"] * omega[1]
+        tau_y = -k["yaw_d"] * omega[2]
+        T = (quadenv.HOVER_COMMAND + k["z_p"] * (k["z_ref"] - z) - k["z_d"] * vz) / max(tilt, 0.7)
+        # mixer: roll torque ~ sum y_i f_i, pitch torque ~ -sum x_i f_i, yaw: rotors 1, 3 +
+        return np.array([T + tau_r - tau_p + tau_y, T + tau_r + tau_p - tau_y,
+                         T - tau_r + tau_p + tau_y, T - tau_r - tau_p - tau_y])
+    return act
+
+
+# ---- starts
+def wall_start(rng):
+    """Level, 1.5 m from a random wall, random height in [2, 4] m, 1 m/s straight at it."""
+    normal = [np.array(v, float) for v in ((1, 0), (-1, 0), (0, 1), (0, -1))][rng.integers(4)]
+    along = np.array([-normal[1], normal[0]]) * rng.uniform(-2.0, 2.0)
+    xy = normal * (quadenv.ROOM_HALF_WIDTH - WALL_DISTANCE) + along
+    return {"pos": [xy[0], xy[1], rng.uniform(2.0, 4.0)],
+            "vel": [WALL_SPEED * normal[0], WALL_SPEED * normal[1], 0.0], "angvel": [0, 0, 0],
+            "quat": quadenv.yaw_quat(rng.uniform(-math.pi, math.pi))}
+
+
+def start_options(scenario, seed):
+    if scenario == "test":
+        return {"init": "test"}
+    return wall_start(np.random.default_rng(seed))
+
+
+# ---- one episode
+def run_episode(env, controller, seed, options, trace=False):
+    """Fly one episode; per-episode numbers (and per-step traces if asked)."""
+    obs, info = env.reset(seed=seed, options=options)
+    start = info["pos"]
+    steps = {"roll": [], "pitch": [], "yaw": [], "yaw_rate": [], "reward": [], "rotors": [],
+             "pos": [start], "speed": [], "wall": [], "near_start": []}
+    total, paper_total, terminated = 0.0, 0.0, False
+    while True:
+        a = controller(obs)
+        obs, r, terminated, truncated, info = env.step(a)
+        total += r
+        paper_total += paper_return_of_step(info, env)
+        for k in ("roll", "pitch", "yaw"):
+            steps[k].append(info[k])
+        steps["yaw_rate"].append(info["angvel"][2])
+        steps["reward"].append(r)
+        steps["rotors"].append(env.data.ctrl.copy())
+        steps["pos"].append(info["pos"])
+        steps["speed"].append(float(np.linalg.norm(info["vel"])))
+        steps["wall"].append(quadenv.ROOM_HALF_WIDTH - max(abs(info["pos"][0]), abs(info["pos"][1])))
+        steps["near_start"].append(float(np.linalg.norm(info["pos"] - start)) < 1.0)
+        if terminated or truncated:
+            break
+    n = len(steps["roll"])
+    result = {"seed": seed, "survived": bool(truncated and not terminated), "crashed": bool(terminated),
+              "time": n * env.dt, "return": total, "paper_return": paper_total,
+              "mean_abs_roll": math.degrees(np.mean(np.abs(steps["roll"]))),
+              "mean_abs_pitch": math.degrees(np.mean(np.abs(steps["pitch"]))),
+              "mean_abs_yaw_rate": math.degrees(np.mean(np.abs(steps["yaw_rate"]))),
+              "closest_wall": float(min(steps["wall"])), "mean_speed": float(np.mean(steps["speed"])),
+              "near_start_share": float(np.mean(steps["near_start"])), "crash_pos": None}
+    if terminated:
+        result["crash_pos"] = [float(x) for x in info["pos"]]
+    if trace:
+        result["trace"] = {k: np.array(v) for k, v in steps.items()}
+    return result
+
+
+def paper_return_of_step(info, env):
+    """eq. (10) for this step, whatever reward the agent trained on: (7) + (8) per 0.01 s."""
+    terms = quadenv.paper_reward_terms(info["roll"], info["pitch"], info["ranges"],
+                                       info["collided"], quadenv.COLLISION_PENALTY)
+    return (terms["orientation"] + terms["ranges"]) * env.action_repeat + terms["collision"]
+
+
+def summarise(results):
+    """The table's row for one controller."""
+    mean = lambda k: float(np.mean([r[k] for r in results]))
+    return {"episodes": len(results), "survived": sum(r["survived"] for r in results),
+            "mean_time_s": mean("time"), "mean_return": mean("return"),
+            "mean_paper_return": mean("paper_return"),
+            "mean_abs_roll_deg": mean("mean_abs_roll"), "mean_abs_pitch_deg": mean("mean_abs_pitch"),
+            "mean_abs_yaw_rate_dps": mean("mean_abs_yaw_rate"),
+            "closest_wall_m": float(min(r["closest_wall"] for r in results)),
+            "crashes": sum(r["crashed"] for r in results), "mean_speed": mean("mean_speed"),
+            "near_start_share": mean("near_start_share")}
+
+
+def evaluate(controllers, scenario, episodes, max_steps=None):
+    """controllers: {name: (controller factory(seed), env)} -> ({name: summary}, {name: results})."""
+    base = TEST_SEEDS if scenario == "test" else WALL_SEEDS
+    summaries, all_results = {}, {}
+    for name, (make, env) in controllers.items():
+        results = [run_episode(env, make(base + i), base + i, start_options(scenario, base + i),
+                               trace=(i == 0)) for i in range(episodes)]
+        summaries[name], all_results[name] = summarise(results), results
+    return summaries, all_results
+
+
+# ---- output
+COLUMNS = [("survived", "survived", "{}/{}"), ("mean_time_s", "time s", "{:.2f}"),
+           ("mean_return", "return", "{:.1f}"), ("mean_abs_roll_deg", "|roll|", "{:.1f}"),
+           ("mean_abs_pitch_deg", "|pitch|", "{:.1f}"), ("mean_abs_yaw_rate_dps", "|yaw rate|", "{:.0f}"),
+           ("closest_wall_m", "wall m", "{:.2f}"), ("crashes", "crashes", "{}"),
+           ("mean_speed", "speed m/s", "{:.2f}"), ("near_start_share", "<1 m start", "{:.0%}")]
+
+
+def table(summaries):
+    head = f"{'controller':<10}" + "".join(f"{label:>12}" for _, label, _ in COLUMNS)
+    lines = [head, "-" * len(head)]
+    for name, s in summaries.items():
+        cells = [(fmt.format(s[k], s["episodes"]) if k == "survived" else fmt.format(s[k]))
+                 for k, _, fmt in COLUMNS]
+        lines.append(f"{name:<10}" + "".join(f"{c:>12}" for c in cells))
+    return "\n".join(lines)
+
+
+def save_figures(all_results, out, scenario, show=False):
+    """Fig. 7 analogue (per run: return, time survived), Fig. 8 analogue (first test case:
+    roll, pitch, yaw, reward over time), rotor commands, and 3D trajectories with crashes."""
+    import matplotlib
+    if not show:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = list(all_results)
+    paths = []
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.8 / len(names)
+    for j, name in enumerate(names):
+        res = all_results[name]
+        x = np.arange(len(res)) + j * width
+        ax1.bar(x, [r["paper_return"] for r in res], width, label=name)
+        ax2.bar(x, [r["time"] for r in res], width, label=name)
+    ax1.set(title="return per test run, eq. (10) (cf. Fig. 7)", xlabel="test run", ylabel="return")
+    ax2.set(title="time survived (cf. Fig. 7)", xlabel="test run", ylabel="s")
+    ax1.legend(), ax2.legend()
+    fig.tight_layout()
+    paths.append(savefig(fig, out, f"fig7_{scenario}.png"))
+
+    first = {name: all_results[name][0]["trace"] for name in names}
+    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    for name, tr in first.items():
+        dt = all_results[name][0]["time"] / max(1, len(tr["roll"]))
+        t = np.arange(len(tr["roll"])) * dt
+        for ax, key in zip(axes, ("roll", "pitch", "yaw")):
+            ax.plot(t, np.degrees(tr[key]), label=name)
+            ax.set_ylabel(f"{key} (deg)")
+        axes[3].plot(t, tr["reward"], label=name)
+    axes[3].set(ylabel="reward", xlabel="time (s)")
+    axes[0].set_title("first test case (cf. Fig. 8)")
+    axes[0].legend()
+    fig.tight_layout()
+    paths.append(savefig(fig, out, f"fig8_{scenario}.png"))
+
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.5 * len(names)), squeeze=False)
+    for ax, (name, tr) in zip(axes[:, 0], first.items()):
+        dt = all_results[name][0]["time"] / max(1, len(tr["rotors"]))
+        t = np.arange(len(tr["rotors"])) * dt
+        for i in range(4):
+            ax.plot(t, tr["rotors"][:, i], lw=0.8, label=f"rotor {i + 1}")
+        ax.axhline(quadenv.HOVER_COMMAND, color="k", ls=":", lw=0.8)
+        ax.set(title=f"{name}: rotor commands, first test case", ylabel="command", ylim=(-0.05, 1.05))
+        ax.legend(ncol=4, fontsize=7)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.tight_layout()
+    paths.append(savefig(fig, out, f"rotors_{scenario}.png"))
+
+    fig = plt.figure(figsize=(6 * len(names), 5))
+    for j, name in enumerate(names):
+        ax = fig.add_subplot(1, len(names), j + 1, projection="3d")
+        for r in all_results[name]:
+            if "trace" in r:
+                p = r["trace"]["pos"]
+                ax.plot(p[:, 0], p[:, 1], p[:, 2], lw=1)
+        for r in all_results[name]:
+            if r["crash_pos"] is not None:
+                ax.scatter(*r["crash_pos"], color="red", marker="x", s=40)
+        ax.set(xlim=(-4.5, 4.5), ylim=(-4.5, 4.5), zlim=(0, 6), xlabel="x", ylabel="y", zlabel="z",
+               title=f"{name}: first run's path, crashes (x) of all runs")
+    paths.append(savefig(fig, out, f"trajectories_{scenario}.png"))
+    if show:
+        plt.show()
+    plt.close("all")
+    return paths
+
+
+def savefig(fig, out, name):
+    path = os.path.join(out, name)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def play_in_viewer(make, env, scenario, name):
+    """Fly episode after episode in MuJoCo's interactive viewer, in real time, rays shown."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                 or os.environ.get("WAYLAND_DISPLAY")):
+        fail("--viewer needs a display, and none was found (DISPLAY is not set)")
+    import time
+    import mujoco
+    import mujoco.viewer
+    print(f"viewer: {name} controller, {scenario} starts; close the window to stop")
+    with mujoco.viewer.launch_passive(env.model, env.data) as view:
+        view.opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
+        episode = 0
+        while view.is_running():
+            seed = (TEST_SEEDS if scenario == "test" else WALL_SEEDS) + episode
+            controller, (obs, _) = make(seed), env.reset(seed=seed, options=start_options(scenario, seed))
+            done = False
+            while view.is_running() and not done:
+                tick = time.perf_counter()
+                obs, _, terminated, truncated, _ = env.step(controller(obs))
+                done = terminated or truncated
+                view.sync()
+                time.sleep(max(0.0, env.dt - (time.perf_counter() - tick)))
+            episode += 1
+    return 0
+
+
+# ---- finding what to evaluate
+def find_checkpoint(args):
+    """--checkpoint, else --run's (or runs/latest's) best.npz or checkpoint.npz, else the shipped model."""
+    if args.checkpoint:
+        return args.checkpoint, os.path.dirname(os.path.abspath(args.checkpoint))
+    run = args.run
+    if run is None:
+        latest = os.path.join("runs", "latest")
+        if os.path.isfile(latest) and not os.path.islink(latest):
+            run = open(latest).read().strip()
+        elif os.path.exists(latest):
+            run = os.path.realpath(latest)
+    if run is not None:
+        for name in ("best.npz", "checkpoint.npz"):
+            if os.path.isfile(os.path.join(run, name)):
+                return os.path.join(run, name), run
+        fail(f"{run}: no best.npz or checkpoint.npz in it")
+    if os.path.isfile(PRETRAINED):
+        print(f"no run of your own yet: evaluating the shipped model {PRETRAINED}")
+        return PRETRAINED, os.path.join("runs", "pretrained-eval")
+    fail("nothing to evaluate: train first with  python train.py --episodes 2000")
+
+
+def load_agent(path, layout=None):
+    try:
+        agent = dd.DDPG.load(path)
+    except dd.CheckpointError as e:
+        fail(str(e))
+    try:
+        env = quadenv.QuadEnv(**agent.env_kwargs)
+    except (TypeError, ValueError) as e:
+        fail(f"{path}: its environment settings do not build an environment ({e})")
+    if env.obs_dim != agent.obs_dim or env.act_dim != agent.act_dim:
+        fail(f"{path}: the agent expects {agent.obs_dim} inputs, its environment gives {env.obs_dim}")
+    return agent
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.error = fail
+    add = p.add_argument
+    add("--run", help="run folder (default: runs/latest, else the shipped model)")
+    add("--checkpoint", help="a checkpoint file to evaluate instead of a run")
+    add("--controller", default="agent,random", help=f"comma list of {', '.join(CONTROLLERS)}")
+    add("--scenario", default="test", help="test: Table III starts; wall: 1.5 m from a wall at 1 m/s")
+    add("--episodes", type=int, help="episodes per controller (test 10, wall 50)")
+    add("--max-steps", type=int, default=quadenv.MAX_STEPS, help="episode cap in 0.01 s steps (20 s)")
+    add("--out", help="folder for the figures (default: the run's folder)")
+    add("--json", help="write the table's numbers to this file")
+    add("--no-figures", action="store_true", help="only the table")
+    add("--show", action="store_true", help="also open the figures in a window")
+    add("--viewer", action="store_true", help="fly the controller live in MuJoCo's viewer")
+    args = p.parse_args(argv)
+    names = [c for c in args.controller.split(",") if c]
+    bad = [c for c in names if c not in CONTROLLERS]
+    if bad or not names:
+        fail(f"argument --controller: unknown {bad[0] if bad else ''!r} (choose from {', '.join(CONTROLLERS)})")
+    if args.scenario not in EPISODES:
+        fail(f"argument --scenario: unknown {args.scenario!r} (choose test or wall)")
+    if args.episodes is not None and args.episodes <= 0:
+        fail(f"argument --episodes: must be > 0, got {args.episodes}")
+    if args.max_steps <= 0:
+        fail(f"argument --max-steps: must be > 0, got {args.max_steps}")
+    args.names = names
+    args.episodes = args.episodes or EPISODES[args.scenario]
+    return args
+
+
+def build_controllers(args):
+    """{name: (factory(seed) -> controller, env)}; the random and PD fly the paper's env."""
+    controllers, out = {}, args.out
+    layout = "a"
+    if "agent" in args.names:
+        path, run = find_checkpoint(args)
+        agent = load_agent(path)
+        kwargs = dict(agent.env_kwargs, max_steps=args.max_steps)
+        layout = kwargs.get("layout", "a")
+        controllers["agent"] = (lambda seed: agent_controller(agent), quadenv.QuadEnv(**kwargs))
+        out = out or run
+        print(f"agent: {path} ({kwargs['reward']} reward)")
+    paper_env = lambda: quadenv.QuadEnv(layout=layout, max_steps=args.max_steps)
+    if "random" in args.names:
+        controllers["random"] = (lambda seed: random_controller(np.random.default_rng(seed)), paper_env())
+    if "pd" in args.names:
+        e = paper_env()
+        controllers["pd"] = (lambda seed: pd_controller(e.dt, layout), e)
+    return controllers, out or os.path.join("runs", "eval")
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    controllers, out = build_controllers(args)
+    if args.viewer:
+        name, (make, env) = next(iter(controllers.items()))
+        return play_in_viewer(make, env, args.scenario, name)
+    summaries, results = evaluate(controllers, args.scenario, args.episodes)
+    print(f"{args.scenario} scenario, {args.episodes} episodes of up to {args.max_steps * 0.01:.0f} s")
+    print(table(summaries))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(summaries, f, indent=2)
+    if not args.no_figures:
+        os.makedirs(out, exist_ok=True)
+        for path in save_figures(results, out, args.scenario, args.show):
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
