@@ -18,6 +18,7 @@ RANGE_CUTOFF = 3.0            # m, rangefinder cut-off (IV.A)
 NEAR = 1.0 / 3.0              # normalised reading below which eq. (8) substitutes
 NEAR_VALUE = -14.0            # eq. (8): the substitute for a reading closer than 1 m
 COLLISION_PENALTY = 5000.0    # eq. (9); the paper used 10,000 for its first 8,000 episodes
+IMPROVED_COLLISION_PENALTY = 50.0  # eq. (9) rescaled for the improved reward (order-1 rewards)
 HOVER_COMMAND = 0.34          # V.B: all four rotors at 0.34 balance gravity (quad.xml)
 MAX_STEPS = 2000              # 20 s episodes, the authors' cap
 DT = 0.01                     # s, one control step (100 Hz, the authors' code)
@@ -40,7 +41,6 @@ IMPROVED_WEIGHTS = {
     "alive": 1.0,              # + per decision survived: a crash then costs the future
     "orientation": 1.0,        # x eq. (7)
     "ranges": 0.05,            # x eq. (8): -0.7 per ray within 1 m instead of -14
-    "collision": 50.0,         # eq. (9) rescaled from 5000 so rewards stay of order 1
     "yaw_rate": 0.01,          # x omega_z^2 (V.C: yaw was left free and the agent spun)
     "angular_velocity": 0.01,  # x (omega_x^2 + omega_y^2) (V.C)
     "linear_velocity": 0.1,    # x |v|^2 (V.C)
@@ -81,12 +81,12 @@ def paper_reward_terms(roll, pitch, ranges, collided, penalty):
 # ---- the improved reward (past the paper): the paper's terms rescaled, plus V.C's fixes
 def yaw_rate_penalty(angvel, w):
     """V.C: yaw was not in eq. (7) and the agent spun; penalise the yaw rate (rad/s)."""
-    return -w * angvel[2] ** 2
+    return -w * float(angvel[2]) ** 2
 
 
 def angular_velocity_penalty(angvel, w):
     """V.C: penalise roll and pitch rates (rad/s, body frame)."""
-    return -w * (angvel[0] ** 2 + angvel[1] ** 2)
+    return -w * float(angvel[0] ** 2 + angvel[1] ** 2)
 
 
 def linear_velocity_penalty(vel, w):
@@ -100,14 +100,14 @@ def action_penalty(u, u_prev, w_size, w_change):
     return -w_size * float(u @ u), -w_change * float(du @ du)
 
 
-def improved_reward_terms(roll, pitch, ranges, collided, vel, angvel, u, u_prev):
+def improved_reward_terms(roll, pitch, ranges, collided, penalty, vel, angvel, u, u_prev):
     """The improved reward's terms by name; their sum is the reward (weights above)."""
     w = IMPROVED_WEIGHTS
     size, change = action_penalty(u, u_prev, w["action"], w["action_change"])
     return {"alive": w["alive"],
             "orientation": w["orientation"] * orientation_reward(roll, pitch),
             "ranges": w["ranges"] * range_reward(ranges),
-            "collision": collision_reward(collided, w["collision"]),
+            "collision": collision_reward(collided, penalty),
             "yaw_rate": yaw_rate_penalty(angvel, w["yaw_rate"]),
             "angular_velocity": angular_velocity_penalty(angvel, w["angular_velocity"]),
             "linear_velocity": linear_velocity_penalty(vel, w["linear_velocity"]),
@@ -182,7 +182,7 @@ class QuadEnv:
     """
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
-                 collision_penalty=COLLISION_PENALTY, action_repeat=1, action="rotor",
+                 collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=()):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
@@ -194,6 +194,8 @@ class QuadEnv:
         if int(max_steps) < 1 or int(action_repeat) < 1:
             raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
         self.reward_kind, self.layout, self.action_kind = reward, layout, action
+        if collision_penalty is None:   # eq. (9)'s 5000, or its rescaled 50 for the improved reward
+            collision_penalty = COLLISION_PENALTY if reward == "paper" else IMPROVED_COLLISION_PENALTY
         self.max_steps, self.collision_penalty = int(max_steps), float(collision_penalty)
         self.action_repeat, self.obs_extras = int(action_repeat), tuple(obs_extras)
         self.model = compile_model(layout)
@@ -373,6 +375,19 @@ class QuadEnv:
             return ranges - self._ranges_prev
         return self.rotation().T @ self.data.qvel[0:3]   # "velocity": body frame, m/s
 
+    def reward_terms(self, roll, pitch, ranges, collided, vel, angvel, u, u_prev):
+        """This environment's reward terms by name: eq. (7)-(9), or the improved set."""
+        if self.reward_kind == "paper":
+            return paper_reward_terms(roll, pitch, ranges, collided, self.collision_penalty)
+        return improved_reward_terms(roll, pitch, ranges, collided, self.collision_penalty,
+                                     vel, angvel, u, u_prev)
+
+    def reward_term_names(self):
+        """The keys of info["reward_terms"], in order."""
+        z = np.zeros(3)
+        return list(self.reward_terms(0.0, 0.0, np.full(self.n_ranges, RANGE_CUTOFF), False,
+                                      z, z, np.zeros(self.act_dim), np.zeros(self.act_dim)))
+
     def _info(self, obs, u, collided, unstable):
         """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover."""
         roll, pitch, yaw = euler_zyx(obs[:9].reshape(3, 3))
@@ -381,10 +396,7 @@ class QuadEnv:
             pos, vel, angvel = (self._last_info[k] for k in ("pos", "vel", "angvel"))
         else:
             pos, vel, angvel = self.position(), self.velocity(), self.angular_velocity()
-        if self.reward_kind == "paper":
-            terms = paper_reward_terms(roll, pitch, ranges, collided, self.collision_penalty)
-        else:
-            terms = improved_reward_terms(roll, pitch, ranges, collided, vel, angvel, u, self._u_prev)
+        terms = self.reward_terms(roll, pitch, ranges, collided, vel, angvel, u, self._u_prev)
         self._u_prev, self._ranges_prev = u, ranges
         self._last_info = {"reward_terms": terms, "roll": roll, "pitch": pitch, "yaw": yaw,
                            "ranges": ranges, "pos": pos, "vel": vel, "angvel": angvel,

@@ -322,3 +322,222 @@ def test_spaces_and_sizes():
         QuadEnv(reward="nope")
     with pytest.raises(ValueError, match="layout"):
         QuadEnv(layout="c")
+
+
+# ---------------------------------------------------------------------------------
+# The workflow (issue 4): train.py and evaluate.py on a tiny run
+# ---------------------------------------------------------------------------------
+import csv
+import json
+import os
+import signal
+import subprocess
+import time
+import sys
+
+import ddpg_numpy as dd
+import evaluate
+import train
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+TINY = ["--max-steps", "60", "--buffer-size", "300", "--batch-size", "16", "--hidden", "16,16",
+        "--report-every", "1"]
+
+
+def read_log(out):
+    with open(os.path.join(out, "log.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def without_wall(rows):
+    """log rows minus the wall-clock column, the one thing a machine cannot repeat."""
+    return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
+
+
+def test_short_training_run_writes_its_outputs(tmp_path):
+    out = str(tmp_path / "run")
+    assert train.main(["--episodes", "6", "--noise-switch", "3", "--actor-lr", "0.0005",
+                       "--out", out] + TINY) == 0
+    cfg = json.load(open(os.path.join(out, "config.json")))
+    assert cfg["actor_lr"] == 0.0005 and cfg["noise_switch"] == 3 and cfg["tau"] == 0.995
+    assert cfg["env_kwargs"]["max_steps"] == 60 and "mujoco" in cfg["versions"]
+    rows = read_log(out)
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+    for col in ("steps", "return", "length", "crashed", "r_orientation", "r_ranges",
+                "r_collision", "noise_mean", "critic_loss", "actor_loss", "wall_seconds"):
+        assert col in rows[0]
+    assert [float(r["noise_mean"]) for r in rows] == [0.5, 0.5, 0.5, 0.0, 0.0, 0.0]  # IV.B switch
+    for r in rows:   # each episode's return is the sum of its logged reward terms, eq. (10)
+        terms = sum(float(r[k]) for k in ("r_orientation", "r_ranges", "r_collision"))
+        assert float(r["return"]) == pytest.approx(terms, rel=1e-9, abs=1e-9)
+    assert int(rows[-1]["steps"]) == sum(int(r["length"]) for r in rows)
+    agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
+    assert agent.config["actor_lr"] == 0.0005 and agent.config["hidden"] == [16, 16]
+    assert QuadEnv(**agent.env_kwargs).obs_dim == agent.obs_dim == 29
+    assert os.path.getsize(os.path.join(out, "training.png")) > 10_000
+
+
+def test_evaluate_figures_and_table_agree_with_a_direct_rollout(tmp_path):
+    out = str(tmp_path / "run")
+    train.main(["--episodes", "2", "--out", out] + TINY)
+    js = str(tmp_path / "eval.json")
+    assert evaluate.main(["--run", out, "--episodes", "3", "--max-steps", "100",
+                          "--json", js]) == 0
+    for name in ("fig7_test.png", "fig8_test.png", "rotors_test.png", "trajectories_test.png"):
+        assert os.path.getsize(os.path.join(out, name)) > 10_000
+    table = json.load(open(js))
+    agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
+    e = QuadEnv(**dict(agent.env_kwargs, max_steps=100))
+    times, returns = [], []
+    for i in range(3):   # the same seeds, flown by hand
+        obs, _ = e.reset(seed=evaluate.TEST_SEEDS + i, options={"init": "test"})
+        total, n = 0.0, 0
+        while True:
+            obs, r, term, trunc, _ = e.step(agent.act(obs))
+            total, n = total + r, n + 1
+            if term or trunc:
+                break
+        times.append(n * e.dt), returns.append(total)
+    assert table["agent"]["mean_time_s"] == pytest.approx(np.mean(times), abs=1e-12)
+    assert table["agent"]["mean_return"] == pytest.approx(np.mean(returns), rel=1e-12)
+    assert table["random"]["episodes"] == 3 and 0 <= table["random"]["survived"] <= 3
+
+
+def test_pd_controller_survives_table_III_starts():
+    e = QuadEnv()
+    for seed in range(3):
+        r = evaluate.run_episode(e, evaluate.pd_controller(e.dt), 7000 + seed, {"init": "test"})
+        assert r["survived"] and r["mean_abs_roll"] < 5 and r["mean_abs_pitch"] < 5
+
+
+def test_wall_scenario_start_is_what_it_says():
+    e = QuadEnv()
+    for seed in range(20):
+        _, info = e.reset(seed=seed, options=evaluate.wall_start(np.random.default_rng(seed)))
+        x, y, z = info["pos"]
+        gap = 4.5 - max(abs(x), abs(y))                # 1.5 m from the nearest wall
+        assert gap == pytest.approx(1.5) and 2 <= z <= 4
+        assert np.linalg.norm(info["vel"]) == pytest.approx(1.0)
+        normal = np.array([np.sign(x), 0, 0]) if abs(x) > abs(y) else np.array([0, np.sign(y), 0])
+        assert info["vel"] @ normal == pytest.approx(1.0)   # straight at that wall
+        assert abs(info["roll"]) < 1e-12 and abs(info["pitch"]) < 1e-12
+
+
+# ---------------------------------------------------------------------------------
+# Runs that lose nothing (issue 6): interrupt, resume, kill, bad input, determinism
+# ---------------------------------------------------------------------------------
+def run_cli(script, *args, timeout=120):
+    return subprocess.run([sys.executable, os.path.join(HERE, script), *args], cwd=HERE,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_same_seed_same_log_and_parameters_different_seed_differs(tmp_path):
+    outs = [str(tmp_path / n) for n in ("a", "b", "c")]
+    for out, seed in zip(outs, ("1", "1", "2")):
+        train.main(["--episodes", "4", "--seed", seed, "--out", out] + TINY)
+    a, b, c = (without_wall(read_log(o)) for o in outs)
+    assert a == b and a != c
+    pa, pb = (dd.DDPG.load(os.path.join(o, "checkpoint.npz")) for o in outs[:2])
+    assert np.array_equal(pa.actor.theta, pb.actor.theta)
+    assert np.array_equal(pa.critic.theta, pb.critic.theta)
+
+
+def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_path):
+    args = ["--episodes", "14", "--seed", "5"] + TINY + ["--checkpoint-every", "3"]
+    ref = str(tmp_path / "ref")
+    assert run_cli("train.py", *args, "--out", ref).returncode == 0
+    rng = np.random.default_rng(0)
+    for trial in range(2):
+        out = str(tmp_path / f"cut{trial}")
+        p = subprocess.Popen([sys.executable, os.path.join(HERE, "train.py"), *args, "--out", out],
+                             cwd=HERE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while not os.path.exists(os.path.join(out, "train.log")) or not read_log(out):
+            assert p.poll() is None, p.communicate()
+        time.sleep(rng.uniform(0.0, 0.3))     # a random moment inside the run
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+        if p.returncode == 0:                  # it finished first: nothing to resume
+            continue
+        assert p.returncode == 130 and "--resume" in stdout and "Traceback" not in stderr
+        done = run_cli("train.py", "--resume", out)
+        assert done.returncode == 0, done.stderr
+        assert without_wall(read_log(out)) == without_wall(read_log(ref))
+
+
+def test_sigkill_during_checkpoints_always_leaves_a_loadable_checkpoint(tmp_path):
+    out = str(tmp_path / "k")
+    args = ["--episodes", "1000", "--checkpoint-every", "1", "--out", out] + TINY
+    rng, loaded = np.random.default_rng(1), 0
+    for trial in range(4):
+        p = subprocess.Popen([sys.executable, os.path.join(HERE, "train.py"), *args,
+                              *(["--force"] if trial == 0 else ["--resume", out])],
+                             cwd=HERE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        t_end = time.time() + 30
+        while not os.path.exists(os.path.join(out, "checkpoint.npz")) and time.time() < t_end:
+            time.sleep(0.05)
+        time.sleep(rng.uniform(0.2, 1.0))
+        p.kill()
+        p.wait()
+        agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))   # never half-written
+        loaded += agent.meta["episode"] > 0
+    assert loaded == 4
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--episodes", "0"], "--episodes"), (["--actor-lr", "0"], "--actor-lr"),
+    (["--critic-lr", "-1"], "--critic-lr"), (["--gamma", "1.5"], "--gamma"),
+    (["--gamma", "0"], "--gamma"), (["--tau", "1"], "--tau"),
+    (["--batch-size", "500", "--buffer-size", "100"], "--batch-size"),
+    (["--reward", "nope"], "--reward"), (["--layout", "c"], "--layout"),
+    (["--noise-std", "-0.1"], "--noise-std"), (["--episodes", "many"], "--episodes")])
+def test_bad_flags_give_one_line_and_status_2(tmp_path, flags, words):
+    p = run_cli("train.py", *flags, "--out", str(tmp_path / "x"))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0]
+    assert not os.path.exists(tmp_path / "x" / "config.json")
+
+
+def test_bad_checkpoints_give_one_line_and_status_2(tmp_path):
+    out = str(tmp_path / "run")
+    train.main(["--episodes", "2", "--out", out] + TINY)
+    good = os.path.join(out, "checkpoint.npz")
+    blob = open(good, "rb").read()
+    cases = {"missing.npz": None, "truncated.npz": blob[: len(blob) // 2],
+             "garbage.npz": b"not a checkpoint at all", "empty.npz": b""}
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    b_agent = dd.DDPG(25, 4)                      # a layout-B agent (25 inputs) ...
+    b_agent.env_kwargs = QuadEnv(layout="a").kwargs()   # ... that claims layout A (29)
+    b_agent.save(str(tmp_path / "layout_b.npz"))
+    paths = [str(tmp_path / "missing.npz"), str(other), str(tmp_path / "layout_b.npz")]
+    for name, data in cases.items():
+        if data is not None:
+            (tmp_path / name).write_bytes(data)
+            paths.append(str(tmp_path / name))
+    for path in paths:
+        p = run_cli("evaluate.py", "--checkpoint", path, "--no-figures", "--episodes", "1")
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and "Traceback" not in p.stderr and len(lines) == 1, p.stderr
+        assert os.path.basename(path) in lines[0]
+    # resuming from another layout's checkpoint, or a broken one, is refused; files stay
+    log_before = open(os.path.join(out, "log.csv")).read()
+    b_agent.env_kwargs = QuadEnv(layout="b").kwargs()
+    b_agent.save(good)
+    p = run_cli("train.py", "--resume", out)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "another environment" in p.stderr
+    with open(good, "wb") as f:
+        f.write(blob[:100])
+    p = run_cli("train.py", "--resume", out)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "checkpoint.npz" in p.stderr
+    assert open(os.path.join(out, "log.csv")).read() == log_before
+
+
+def test_existing_run_is_not_overwritten_without_force(tmp_path):
+    out = str(tmp_path / "run")
+    train.main(["--episodes", "1", "--out", out] + TINY)
+    before = open(os.path.join(out, "log.csv")).read()
+    p = run_cli("train.py", "--episodes", "1", "--out", out, *TINY)
+    assert p.returncode == 2 and "--resume" in p.stderr and "--force" in p.stderr
+    assert open(os.path.join(out, "log.csv")).read() == before
+    assert run_cli("train.py", "--episodes", "1", "--out", out, "--force", *TINY).returncode == 0

@@ -193,7 +193,7 @@ def package_versions():
 
 
 def log_fields(env):
-    return LOG_FIELDS + [f"r_{k}" for k in env.reset(seed=0)[1]["reward_terms"]] + [
+    return LOG_FIELDS + [f"r_{k}" for k in env.reward_term_names()] + [
         "noise_mean", "critic_loss", "actor_loss", "q_mean", "wall_seconds"]
 
 
@@ -377,11 +377,12 @@ def train(cfg, agent, env, st, rngs, in_episode, out):
                 st["episode"] += 1
                 n = max(1, ep["updates"])
                 row = {"episode": st["episode"], "steps": st["total_steps"],
-                       "return": repr(ep["return"]), "length": ep["length"],
+                       "return": repr(float(ep["return"])), "length": ep["length"],
                        "crashed": int(terminated), "noise_mean": mean,
-                       "critic_loss": repr(ep["losses"][0] / n), "actor_loss": repr(ep["losses"][1] / n),
-                       "q_mean": repr(ep["losses"][2] / n), "wall_seconds": f"{st['wall']:.2f}",
-                       **{f"r_{k}": repr(v) for k, v in ep["terms"].items()}}
+                       "critic_loss": repr(float(ep["losses"][0] / n)),
+                       "actor_loss": repr(float(ep["losses"][1] / n)),
+                       "q_mean": repr(float(ep["losses"][2] / n)), "wall_seconds": f"{st['wall']:.2f}",
+                       **{f"r_{k}": repr(float(v)) for k, v in ep["terms"].items()}}
                 writer.writerow(row)
                 log_f.flush()
                 rows.append(row)
