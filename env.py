@@ -39,9 +39,9 @@ OBS_EXTRAS = ("prev_action", "range_delta", "velocity")  # optional memory, afte
 # ---- past the paper (V.C, VI): weights of the improved reward, per decision
 IMPROVED_WEIGHTS = {
     "alive": 1.0,              # + per decision survived: a crash then costs the future
-    "orientation": 1.0,        # x eq. (7)
+    "orientation": 3.0,        # x eq. (7)
     "ranges": 0.05,            # x eq. (8): -0.7 per ray within 1 m instead of -14
-    "yaw_rate": 0.01,          # x omega_z^2 (V.C: yaw was left free and the agent spun)
+    "yaw_rate": 0.2,           # x omega_z^2 (V.C: yaw was left free and the agent spun)
     "angular_velocity": 0.01,  # x (omega_x^2 + omega_y^2) (V.C)
     "linear_velocity": 0.1,    # x |v|^2 (V.C)
     "action": 0.05,            # x |u|^2: stay near hover
@@ -213,12 +213,21 @@ class QuadEnv:
         self.act_dim = self.model.nu                                           # 4
         sizes = {"prev_action": self.act_dim, "range_delta": self.n_ranges, "velocity": 3}
         self.obs_dim = 9 + 3 + 3 + self.n_ranges + sum(sizes[e] for e in self.obs_extras)  # 29
-        big = np.full(self.obs_dim, np.inf)
-        self.observation_space = Box(-big, big)
+        self.observation_space = Box(*self._observation_bounds(sizes))
         low = 0.0 if action == "rotor" else -1.0
         self.action_space = Box(np.full(self.act_dim, low), np.ones(self.act_dim))
         self.np_random = None
         self.t = 0
+
+    def _observation_bounds(self, sizes):
+        """low, high (obs_dim,): R in [-1, 1], ranges in [0, 3] m; the IMU has no bound."""
+        inf, n = np.inf, self.n_ranges
+        lim = {"prev_action": (-HOVER_COMMAND / HOVER_AUTHORITY, (1 - HOVER_COMMAND) / HOVER_AUTHORITY),
+               "range_delta": (-RANGE_CUTOFF, RANGE_CUTOFF), "velocity": (-inf, inf)}
+        r = 1.0 + 1e-9   # rotation entries are cosines; the slack covers rounding
+        lo = [[-r] * 9, [-inf] * 6, [0.0] * n] + [[lim[e][0]] * sizes[e] for e in self.obs_extras]
+        hi = [[r] * 9, [inf] * 6, [RANGE_CUTOFF] * n] + [[lim[e][1]] * sizes[e] for e in self.obs_extras]
+        return np.concatenate(lo), np.concatenate(hi)
 
     # ---- named getters on the physics (current state: see _advance)
     def position(self):
@@ -403,3 +412,32 @@ class QuadEnv:
                            "collided": bool(collided), "unstable": bool(unstable),
                            "ncon": int(self.data.ncon), "t": self.t}
         return self._last_info
+
+
+# ---- optional: a Gymnasium view of QuadEnv, for other libraries' agents (PPO, SAC, ...)
+def make_gymnasium_env(**kwargs):
+    """A gymnasium.Env around QuadEnv(**kwargs); gymnasium is imported only here."""
+    try:
+        import gymnasium
+    except ImportError:
+        raise ImportError("make_gymnasium_env needs gymnasium: pip install gymnasium") from None
+
+    class GymnasiumQuadEnv(gymnasium.Env):
+        metadata = {"render_modes": []}
+
+        def __init__(self):
+            self.quad = QuadEnv(**kwargs)
+            obs, act = self.quad.observation_space, self.quad.action_space
+            self.observation_space = gymnasium.spaces.Box(obs.low, obs.high, obs.shape, np.float64)
+            self.action_space = gymnasium.spaces.Box(act.low.astype(np.float32),
+                                                     act.high.astype(np.float32), act.shape, np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)              # Gymnasium's seeding rule: np_random from seed
+            self.quad.np_random = self.np_random  # one stream, shared with QuadEnv
+            return self.quad.reset(options=options)
+
+        def step(self, action):
+            return self.quad.step(np.asarray(action, dtype=np.float64))
+
+    return GymnasiumQuadEnv()

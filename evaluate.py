@@ -216,10 +216,12 @@ def save_figures(all_results, out, scenario, show=False):
         dt = all_results[name][0]["time"] / max(1, len(tr["roll"]))
         t = np.arange(len(tr["roll"])) * dt
         for ax, key in zip(axes, ("roll", "pitch", "yaw")):
-            ax.plot(t, np.degrees(tr[key]), label=name)
+            # yaw unwrapped, so a spin shows as a ramp rather than a saw-tooth
+            angle = np.unwrap(tr[key]) if key == "yaw" else tr[key]
+            ax.plot(t, np.degrees(angle), label=name)
             ax.set_ylabel(f"{key} (deg)")
         axes[3].plot(t, tr["reward"], label=name)
-    axes[3].set(ylabel="reward", xlabel="time (s)")
+    axes[3].set(ylabel="reward (symlog)", xlabel="time (s)", yscale="symlog")
     axes[0].set_title("first test case (cf. Fig. 8)")
     axes[0].legend()
     fig.tight_layout()

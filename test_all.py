@@ -541,3 +541,45 @@ def test_existing_run_is_not_overwritten_without_force(tmp_path):
     assert p.returncode == 2 and "--resume" in p.stderr and "--force" in p.stderr
     assert open(os.path.join(out, "log.csv")).read() == before
     assert run_cli("train.py", "--episodes", "1", "--out", out, "--force", *TINY).returncode == 0
+
+
+# ---------------------------------------------------------------------------------
+# Plays well with others (issue 8): the Gymnasium adapter and the viewer's message
+# ---------------------------------------------------------------------------------
+IGNORED_CHECKER_WARNINGS = ("infinity",   # the IMU's readings have no physical bound
+                            "render modes")  # no rendering modes are offered
+
+
+def test_gymnasium_adapter_passes_check_env():
+    gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
+    import warnings
+    from gymnasium.utils.env_checker import check_env
+    for kwargs in ({}, {"reward": "improved", "action": "hover", "action_repeat": 2,
+                        "obs_extras": ["prev_action", "range_delta"]}):
+        e = quadenv.make_gymnasium_env(**kwargs)
+        assert isinstance(e, gymnasium.Env)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(e)
+        serious = [str(w.message) for w in caught
+                   if not any(s in str(w.message) for s in IGNORED_CHECKER_WARNINGS)]
+        assert serious == []
+        first = e.reset(seed=11)[0]
+        assert np.array_equal(first, e.reset(seed=11)[0])
+        assert not np.array_equal(first, e.reset(seed=12)[0])
+        assert np.array_equal(first, QuadEnv(**kwargs).reset(seed=11)[0])
+
+
+def test_viewer_without_display_says_so_and_exits_2():
+    env_vars = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    p = subprocess.run([sys.executable, os.path.join(HERE, "evaluate.py"), "--viewer",
+                        "--controller", "pd"], cwd=HERE, env=env_vars, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and "display" in p.stderr
+
+
+def test_gymnasium_missing_gives_the_install_hint(monkeypatch):
+    monkeypatch.setitem(sys.modules, "gymnasium", None)   # as if it were not installed
+    with pytest.raises(ImportError, match="pip install gymnasium"):
+        quadenv.make_gymnasium_env()

@@ -254,8 +254,10 @@ def validate(agent, cfg):
                for seed in VALIDATION_SEEDS]
     survived = sum(r["survived"] for r in results)
     tilt = float(np.mean([r["mean_abs_roll"] + r["mean_abs_pitch"] for r in results]))
+    yaw_rate = float(np.mean([r["mean_abs_yaw_rate"] for r in results]))
     seconds = float(np.mean([r["time"] for r in results]))
-    return survived + seconds / 100.0 - tilt / 100.0, survived, tilt
+    # survival first, then a level attitude (deg) and a small yaw rate (deg/s)
+    return survived + seconds / 100.0 - tilt / 10.0 - yaw_rate / 100.0, survived, tilt
 
 
 # ---- output: progress lines, the log, the Fig. 6 analogue
