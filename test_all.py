@@ -5,13 +5,25 @@ rewards against hand-worked cases of eq. (7) to (10), gradients against finite
 differences, and same seed -> same numbers.
 """
 import copy
+import csv
+import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import mujoco
 import numpy as np
 import pytest
 
+import ddpg_numpy as dd
 import env as quadenv
+import evaluate
+import train
+from ddpg_numpy import (ACTOR_LR, BATCH_SIZE, BUFFER_SIZE, CRITIC_LR, DDPG, GAMMA, HIDDEN, MLP,
+                        OUT_KINDS, TAU, Adam, CheckpointError, ReplayBuffer, soft_update)
 from env import QuadEnv, orientation_reward, range_reward, collision_reward
 
 G = 9.81
@@ -325,19 +337,383 @@ def test_spaces_and_sizes():
 
 
 # ---------------------------------------------------------------------------------
+# The agent (issue 3): DDPG in numpy, eq. (3) to (6) and Table I
+# ---------------------------------------------------------------------------------
+def rel_err(a, b):
+    """Largest relative error, denominator floored at 1e-8 (CS231n gradient check)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b) / np.maximum(1e-8, np.abs(a) + np.abs(b))))
+
+
+def num_grad(f, x, h=1e-5):
+    """Centred finite differences of the scalar f() w.r.t. the array x (perturbed in place)."""
+    g = np.zeros(x.shape)
+    for i in np.ndindex(x.shape):
+        old = x[i]
+        x[i] = old + h
+        fp = f()
+        x[i] = old - h
+        fm = f()
+        x[i] = old
+        g[i] = (fp - fm) / (2 * h)
+    return g
+
+
+def small_agent(**kw):
+    """S = 3, A = 2, H = (5, 4), B = 8: small enough for finite differences."""
+    return DDPG(3, 2, seed=0, hidden=(5, 4), buffer_size=64, batch_size=8, **kw)
+
+
+def to_box(agent, y):
+    """The actor output -> action map, written out: low + span y, or mid + half y for tanh."""
+    lo, hi = agent.act_low, agent.act_high
+    return (lo + hi) / 2 + (hi - lo) / 2 * y if agent.actor.out == "tanh" else lo + (hi - lo) * y
+
+
+def test_table_i_constants():
+    assert (BUFFER_SIZE, BATCH_SIZE, CRITIC_LR, ACTOR_LR, HIDDEN, GAMMA, TAU) == \
+        (50000, 128, 0.002, 0.001, (64, 64), 0.99, 0.995)
+    ag = DDPG(29, 4)
+    assert [ag.actor.sizes, ag.critic.sizes] == [(29, 64, 64, 4), (33, 64, 64, 1)]   # Fig. 4, 5
+    assert (ag.batch_size, ag.buffer.capacity, ag.gamma, ag.tau) == (128, 50000, 0.99, 0.995)
+    assert (ag.actor_opt.lr, ag.critic_opt.lr) == (0.001, 0.002)
+
+
+def test_init_glorot_zero_bias_small_last_layer():
+    net = MLP([40, 60, 50, 4], seed=3, last_init=0.003)
+    for l, (m, n) in enumerate([(40, 60), (60, 50)], start=1):
+        W, limit = net.params[f"W{l}"], math.sqrt(6 / (m + n))
+        assert W.shape == (n, m) and 0.95 * limit < np.abs(W).max() <= limit
+        assert abs(W.std() - limit / math.sqrt(3)) < 0.05 * limit    # std of U(-l, l)
+    assert 0.0025 < np.abs(net.params["W3"]).max() <= 0.003
+    assert all(np.all(net.params[f"b{l}"] == 0) for l in (1, 2, 3))
+    ag = DDPG(5, 2, seed=4)
+    assert np.array_equal(ag.actor.theta, ag.actor_targ.theta)          # targets start as copies
+    assert np.array_equal(ag.critic.theta, ag.critic_targ.theta)
+    assert not np.allclose(ag.critic.params["W1"][:, :2], ag.actor.params["W1"][:, :2])
+
+
+def test_mlp_gradients_every_output_kind():
+    rng = np.random.default_rng(0)
+    for out in OUT_KINDS:
+        net = MLP([3, 5, 4, 2], out=out, seed=1)
+        net.params["W3"][...] *= 4.0                          # push some outputs past the clip
+        net.params["b3"][...] = 0.5
+        x = rng.uniform(-1, 1, (7, 3))
+        z = net.forward(x)[1]["o"][-1]
+        if out == "clip":                                     # no output at a clip edge
+            assert np.min(np.minimum(np.abs(z), np.abs(z - 1))) > 1e-3
+            assert 0 < np.sum((z > 0) & (z < 1)) < z.size     # both branches exercised
+        w = rng.standard_normal((7, 2))
+        f = lambda: float(np.sum(w * net.forward(x)[0]))      # loss = sum(w * y)
+        y, cache = net.forward(x)
+        dx = net.backward(w, cache)
+        for k in net.params:
+            assert rel_err(num_grad(f, net.params[k]), net.grads[k]) < 1e-6, (out, k)
+        assert rel_err(num_grad(f, x), dx) < 1e-6, out
+        assert np.allclose(net.backward(w, cache, dx_from=1), dx[:, 1:], rtol=0, atol=1e-15)
+        before = net.dtheta.copy()
+        net.backward(2 * w, cache, param_grads=False)
+        assert np.array_equal(net.dtheta, before)            # param_grads=False leaves grads alone
+
+
+def test_critic_gradient_eq3():
+    rng = np.random.default_rng(1)
+    ag = small_agent()
+    s, a, y = rng.standard_normal((8, 3)), rng.uniform(0, 1, (8, 2)), rng.standard_normal((8, 1))
+    loss, q_mean = ag.critic_grads(s, a, y)
+    f = lambda: float(np.mean((ag.critic.forward(np.hstack([s, a]))[0] - y) ** 2))
+    assert abs(loss - f()) < 1e-12
+    assert abs(q_mean - float(ag.critic.forward(np.hstack([s, a]))[0].mean())) < 1e-12
+    for k in ag.critic.params:
+        assert rel_err(num_grad(f, ag.critic.params[k]), ag.critic.grads[k]) < 1e-6, k
+
+
+def test_actor_gradient_eq4_through_critic():
+    rng = np.random.default_rng(2)
+    for out, box in [("clip", (0.0, 1.0)), ("tanh", (-1.0, 2.0)), ("sigmoid", ([0, -1], [1, 3]))]:
+        ag = small_agent(actor_out=out, act_low=box[0], act_high=box[1])
+        ag.actor.params["W3"][...] = rng.uniform(-0.5, 0.5, (2, 4))
+        ag.actor.params["b3"][...] = 0.5                     # clip: outputs inside (0, 1)
+        s = rng.standard_normal((8, 3))
+        mu = lambda: to_box(ag, ag.actor.forward(s)[0])
+        f = lambda: -float(np.mean(ag.critic.forward(np.hstack([s, mu()]))[0]))   # eq. (4)
+        if out == "clip":
+            z = ag.actor.forward(s)[1]["o"][-1]
+            assert np.all((z > 1e-3) & (z < 1 - 1e-3))
+        ag.critic.dtheta[...] = 7.0
+        J = ag.actor_grads(s)
+        assert abs(J - f()) < 1e-12
+        assert np.all(ag.critic.dtheta == 7.0)                 # no critic gradient computed
+        for k in ag.actor.params:
+            assert rel_err(num_grad(f, ag.actor.params[k]), ag.actor.grads[k]) < 1e-6, (out, k)
+
+
+def test_adam_two_steps_by_hand():
+    w = np.array([1.0, -3.0])
+    opt = Adam({"w": w}, lr=0.1)
+    assert opt.m.keys() == opt.v.keys() == {"w"}
+    opt.step({"w": np.array([2.0, 0.5])})
+    # element 0, t = 1: m = 0.1 * 2 = 0.2, v = 0.001 * 4 = 0.004, alpha = 0.1 sqrt(0.001) / 0.1
+    p1 = 1.0 - 0.1 * math.sqrt(0.001) / 0.1 * 0.2 / (math.sqrt(0.004) + 1e-7)
+    assert abs(w[0] - p1) < 1e-15 and abs(p1 - 0.9000001581) < 1e-10
+    opt.step({"w": np.array([-1.0, 0.5])})
+    # t = 2: m = 0.9 * 0.2 - 0.1 = 0.08, v = 0.999 * 0.004 + 0.001 = 0.004996;
+    # m / (1 - 0.81) = 0.42105, v / (1 - 0.998001) = 2.49925: step 0.1 * 0.42105 / 1.58090
+    p2 = p1 - 0.1 * math.sqrt(1 - 0.999 ** 2) / (1 - 0.9 ** 2) * 0.08 / (math.sqrt(0.004996) + 1e-7)
+    assert abs(w[0] - p2) < 1e-15 and abs(p2 - 0.8733664918) < 1e-10
+    # element 1, constant gradient: each bias-corrected step is lr (less an eps-sized bit)
+    assert abs(w[1] - (-3.2)) < 2e-6 and w[1] > -3.2
+    assert opt.t == 2 and abs(opt.m["w"][0] - 0.08) < 1e-15
+    assert abs(opt.v["w"][0] - 0.004996) < 1e-15
+
+
+def test_soft_update_eq5_eq6_and_targets_untouched_by_critic_step():
+    targ, theta = np.array([1.0, 2.0, -4.0]), np.array([3.0, 0.0, 4.0])
+    soft_update(targ, theta, 0.995)
+    assert np.allclose(targ, [0.995 * 1 + 0.005 * 3, 0.995 * 2, 0.995 * -4 + 0.005 * 4], atol=1e-15)
+    rng = np.random.default_rng(3)
+    ag = small_agent()
+    for _ in range(20):
+        ag.remember(rng.standard_normal(3), rng.uniform(0, 1, 2), rng.standard_normal(),
+                    rng.standard_normal(3), False)
+    critic_targ0, actor_targ0 = ag.critic_targ.theta.copy(), ag.actor_targ.theta.copy()
+    ag.critic_grads(rng.standard_normal((8, 3)), rng.uniform(0, 1, (8, 2)), np.ones((8, 1)))
+    ag.critic_opt.step({"theta": ag.critic.dtheta})
+    assert np.array_equal(ag.critic_targ.theta, critic_targ0)       # the gradient step spares it
+    assert not np.array_equal(ag.critic.theta, critic_targ0)
+    ag.learn()
+    assert np.allclose(ag.critic_targ.theta, TAU * critic_targ0 + (1 - TAU) * ag.critic.theta,
+                       rtol=0, atol=1e-15)                             # eq. (5)
+    assert np.allclose(ag.actor_targ.theta, TAU * actor_targ0 + (1 - TAU) * ag.actor.theta,
+                       rtol=0, atol=1e-15)                             # eq. (6)
+
+
+def test_bootstrap_mask():
+    rng = np.random.default_rng(4)
+    ag = small_agent()
+    ag.critic_targ.theta[...] = rng.standard_normal(ag.critic_targ.theta.shape)   # Q_targ != 0
+    r, s2, d = np.array([1.5, -2.0]), rng.standard_normal((2, 3)), np.array([1.0, 0.0])
+    y = ag.target(r, s2, d)
+    assert y.shape == (2, 1) and y[0, 0] == 1.5                          # terminal: exactly r
+    mu2 = to_box(ag, ag.actor_targ.forward(s2)[0])
+    q2 = ag.critic_targ.forward(np.hstack([s2, mu2]))[0][1, 0]
+    assert abs(q2) > 0.1 and abs(y[1, 0] - (-2.0 + GAMMA * q2)) < 1e-12
+    ag.remember(np.ones(3), np.zeros(2), 0.0, np.ones(3), terminal=True)
+    assert ag.buffer.d[0] == 1.0
+
+
+def test_replay_buffer_wraps_and_samples():
+    D = ReplayBuffer(5, 2, 1)
+    for i in range(7):
+        D.add([i, -i], [0.1 * i], 10.0 * i, [i + 100, 0], i % 2)
+    assert len(D) == 5 and D.ptr == 2
+    assert D.s[:, 0].tolist() == [5, 6, 2, 3, 4]                        # 0, 1 overwritten
+    s, a, r, s2, d = D.sample(64, np.random.default_rng(0))
+    assert [x.shape for x in (s, a, r, s2, d)] == [(64, 2), (64, 1), (64,), (64, 2), (64,)]
+    assert set(s[:, 0].tolist()) == {2, 3, 4, 5, 6}                     # uniform over what is held
+    assert np.all(s2[:, 0] - s[:, 0] == 100) and np.all(r == 10 * s[:, 0])  # rows stay whole
+    assert np.all(d == s[:, 0] % 2) and np.allclose(a[:, 0], 0.1 * s[:, 0])
+    s_again = D.sample(64, np.random.default_rng(0))[0]
+    assert np.array_equal(s, s_again)                                    # the passed rng decides
+
+
+def fill(agent, n, rng):
+    """n random transitions into the agent's buffer (S, A from the agent)."""
+    S, A = agent.obs_dim, agent.act_dim
+    for _ in range(n):
+        agent.remember(rng.standard_normal(S) * 3, rng.uniform(0, 1, A), rng.standard_normal(),
+                       rng.standard_normal(S) * 3, rng.random() < 0.2)
+
+
+def test_save_load_round_trip(tmp_path):
+    rng = np.random.default_rng(5)
+    ag = small_agent(obs_scale=[3.0, 2.0, 0.5])
+    fill(ag, 40, rng)
+    for _ in range(3):
+        ag.learn()
+    ag.env_kwargs = {"layout": "A", "max_steps": 2000}
+    path = str(tmp_path / "agent.ckpt")
+    ag.save(path, buffer=True, meta={"episode": 12})
+    assert os.listdir(tmp_path) == ["agent.ckpt"]                      # exact name, no temp left
+    ag2 = DDPG.load(path)
+    assert ag2.env_kwargs == ag.env_kwargs and ag2.meta == {"episode": 12} and ag2.steps == 3
+    assert np.array_equal(ag2.obs_scale, [3.0, 2.0, 0.5]) and len(ag2.buffer) == 40
+    o = rng.standard_normal(3)
+    assert np.array_equal(ag.act(o), ag2.act(o))
+    assert np.array_equal(ag.act(o, 0.5, 0.3), ag2.act(o, 0.5, 0.3))   # same rng state
+    assert ag.learn() == ag2.learn()
+    for name in ("actor", "critic", "actor_targ", "critic_targ"):
+        assert np.array_equal(getattr(ag, name).theta, getattr(ag2, name).theta), name
+    assert np.array_equal(ag.critic_opt.v["theta"], ag2.critic_opt.v["theta"])
+    ag.save(path)                                                      # no buffer: it starts empty
+    assert len(DDPG.load(path).buffer) == 0 and DDPG.load(path).meta == {}
+
+
+def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
+    ag = small_agent()
+    good = str(tmp_path / "good.npz")
+    ag.save(good)
+    data = open(good, "rb").read()
+    bad = {"missing": None, "truncated": data[:len(data) // 2], "text": b"hello, not a checkpoint",
+           "corrupt": data[:len(data) // 2] + bytes(b ^ 0xFF for b in data[len(data) // 2:][:64])
+           + data[len(data) // 2 + 64:]}
+    np.save(str(tmp_path / "array.npy"), np.zeros(3))
+    np.savez(str(tmp_path / "foreign.npz"), x=np.zeros(3))
+    for name, content in bad.items():
+        if content is not None:
+            open(tmp_path / name, "wb").write(content)
+    for p in [str(tmp_path / n) for n in [*bad, "array.npy", "foreign.npz"]]:
+        try:
+            DDPG.load(p)
+        except CheckpointError as e:
+            assert p in str(e) and "\n" not in str(e) and isinstance(e, ValueError)
+        else:
+            raise AssertionError(f"{p} loaded")
+
+
+class SlowDDPG:
+    """The slow, obvious DDPG: batch-major, W (in, out) and b per layer, its own Adam. It starts
+    from the agent's initial weights and draws minibatches from the same seed."""
+
+    def __init__(self, agent):
+        P = lambda n: getattr(agent, n).params
+        self.nets = {n: [(P(n)[f"W{l}"].T.copy(), P(n)[f"b{l}"].copy()) for l in (1, 2, 3)]
+                     for n in ("actor", "critic", "actor_targ", "critic_targ")}
+        self.mem = {n: [[np.zeros_like(W), np.zeros_like(b), np.zeros_like(W), np.zeros_like(b)]
+                         for W, b in self.nets[n]] for n in ("actor", "critic")}
+        self.t = {"actor": 0, "critic": 0}
+        self.lr = {"actor": agent.actor_opt.lr, "critic": agent.critic_opt.lr}
+        self.rng, self.D, self.B = np.random.default_rng(agent.config["seed"]), [], agent.batch_size
+        self.scale, self.gamma, self.tau = agent.obs_scale.copy(), agent.gamma, agent.tau
+
+    def forward(self, name, x):
+        hs = [x]
+        for l, (W, b) in enumerate(self.nets[name]):
+            z = hs[-1] @ W + b
+            hs.append(np.tanh(z) if l < 2 else z)
+        if name.startswith("actor"):
+            return np.clip(hs[-1], 0, 1), hs
+        return hs[-1], hs
+
+    def backward(self, name, dy, hs):
+        grads, dz = [], dy
+        if name.startswith("actor"):
+            dz = dy * ((hs[-1] > 0) & (hs[-1] < 1))
+        for l in (2, 1, 0):
+            W = self.nets[name][l][0]
+            grads.insert(0, (hs[l].T @ dz, dz.sum(axis=0)))
+            dh = dz @ W.T
+            dz = dh * (1 - hs[l] ** 2) if l > 0 else dh
+        return grads, dz
+
+    def adam(self, name, grads):
+        self.t[name] += 1
+        t, lr = self.t[name], self.lr[name]
+        for (W, b), (dW, db), mem in zip(self.nets[name], grads, self.mem[name]):
+            for p, g, i in ((W, dW, 0), (b, db, 1)):
+                m = mem[i] = 0.9 * mem[i] + 0.1 * g
+                v = mem[i + 2] = 0.999 * mem[i + 2] + 0.001 * g * g
+                p -= lr * math.sqrt(1 - 0.999 ** t) / (1 - 0.9 ** t) * m / (np.sqrt(v) + 1e-7)
+
+    def learn(self):
+        idx = self.rng.integers(0, len(self.D), self.B)
+        s, a, r, s2, d = (np.array([self.D[i][k] for i in idx]) for k in range(5))
+        s, s2 = s / self.scale, s2 / self.scale
+        mu2 = self.forward("actor_targ", s2)[0]
+        q2 = self.forward("critic_targ", np.hstack([s2, mu2]))[0][:, 0]
+        y = r + self.gamma * (1 - d) * q2
+        q, hs = self.forward("critic", np.hstack([s, a]))
+        critic_loss = np.mean((q[:, 0] - y) ** 2)
+        grads, _ = self.backward("critic", 2 * (q - y[:, None]) / self.B, hs)
+        self.adam("critic", grads)
+        mu, hs_mu = self.forward("actor", s)
+        q, hs_q = self.forward("critic", np.hstack([s, mu]))
+        _, dx = self.backward("critic", -np.ones_like(q) / self.B, hs_q)
+        grads, _ = self.backward("actor", dx[:, s.shape[1]:], hs_mu)
+        self.adam("actor", grads)
+        for n in ("actor", "critic"):
+            for (W, b), (Wt, bt) in zip(self.nets[n], self.nets[n + "_targ"]):
+                Wt[...] = self.tau * Wt + (1 - self.tau) * W
+                bt[...] = self.tau * bt + (1 - self.tau) * b
+        return critic_loss, -np.mean(q)
+
+
+def test_fast_learn_matches_slow_reference():
+    rng = np.random.default_rng(6)
+    ag = DDPG(6, 3, seed=3, hidden=(16, 8), batch_size=32, obs_scale=[1, 2, 3, 4, 5, 6], tau=0.9)
+    ag.actor.params["b3"][...] = ag.actor_targ.params["b3"][...] = 0.3   # most outputs unclipped
+    ref = SlowDDPG(ag)
+    for _ in range(60):
+        s, a, r = rng.standard_normal(6) * 3, rng.uniform(0, 1, 3), rng.standard_normal()
+        s2, d = rng.standard_normal(6), float(rng.random() < 0.2)
+        ag.remember(s, a, r, s2, d)
+        ref.D.append((s, a, r, s2, d))
+    for _ in range(5):
+        out = ag.learn()
+        critic_loss, actor_loss = ref.learn()
+        assert abs(out["critic_loss"] - critic_loss) < 1e-10, (out, critic_loss)
+        assert abs(out["actor_loss"] - actor_loss) < 1e-10, (out, actor_loss)
+    for l in (1, 2, 3):
+        W, b = ref.nets["actor"][l - 1][0], ref.nets["critic_targ"][l - 1][1]
+        assert np.max(np.abs(ag.actor.params[f"W{l}"].T - W)) < 1e-12
+        assert np.max(np.abs(ag.critic_targ.params[f"b{l}"] - b)) < 1e-12
+
+
+def test_float32_agent():
+    rng = np.random.default_rng(7)
+    ag = DDPG(29, 4, seed=1, batch_size=32, dtype=np.float32)
+    fill(ag, 40, rng)
+    outs = [ag.learn() for _ in range(3)]
+    assert all(np.isfinite(v) and isinstance(v, float) for o in outs for v in o.values())
+    for net in (ag.actor, ag.critic, ag.actor_targ, ag.critic_targ):
+        assert net.theta.dtype == np.float32
+        assert all(p.dtype == np.float32 for p in net.params.values())
+    assert ag.critic_opt.m["theta"].dtype == np.float32 and ag.buffer.s.dtype == np.float32
+    a = ag.act(rng.standard_normal(29), 0.5, 0.3)
+    assert a.shape == (4,) and a.dtype == np.float32 and np.all((a >= 0) & (a <= 1))
+
+
+def test_act_is_clipped_to_the_box_and_noise_is_gaussian():
+    ag = small_agent(act_low=-1.0, act_high=[1.0, 3.0])
+    o = np.ones(3)
+    a0 = ag.act(o)
+    assert np.allclose(a0, to_box(ag, ag.actor.forward(o[None])[0][0]), rtol=0, atol=1e-15)
+    noisy = np.array([ag.act(o, 0.5, 0.3) for _ in range(4000)])
+    assert np.all(noisy >= [-1, -1]) and np.all(noisy <= [1, 3])
+    assert abs(noisy[:, 1].mean() - (a0[1] + 0.5)) < 0.02 and abs(noisy[:, 1].std() - 0.3) < 0.02
+
+
+def point_return(agent, x0, noise_std=0.0, rng=None, steps=30):
+    """Drive x to 0: x' = x + 0.1 a, a in [-1, 1], reward -x'^2; with rng it explores and learns
+    once per step. Returns the episode return."""
+    x, ret = np.array([x0]), 0.0
+    for _ in range(steps):
+        a = agent.act(x, 0.0, noise_std, rng)
+        x2 = np.clip(x + 0.1 * a, -2.0, 2.0)
+        r = -float(x2[0] ** 2)
+        if rng is not None:
+            agent.remember(x, a, r, x2, False)
+            agent.learn()
+        ret, x = ret + r, x2
+    return ret
+
+
+def test_it_learns_a_point_mass():
+    starts = np.linspace(-1.5, 1.5, 7)
+    ag = DDPG(1, 1, seed=0, hidden=(32, 32), buffer_size=5000, batch_size=32, gamma=0.9, tau=0.95,
+              actor_out="tanh", act_low=-1.0, act_high=1.0)
+    before = np.mean([point_return(ag, x0) for x0 in starts])     # a ~ 0: x stays put, about -30
+    rng = np.random.default_rng(0)
+    for _ in range(100):                                          # 3000 steps, about 1 s
+        point_return(ag, rng.uniform(-1.5, 1.5), noise_std=0.5, rng=rng)
+    after = np.mean([point_return(ag, x0) for x0 in starts])      # best possible: -3.8
+    assert before < -25 and after > -6, (before, after)
+
+
+# ---------------------------------------------------------------------------------
 # The workflow (issue 4): train.py and evaluate.py on a tiny run
 # ---------------------------------------------------------------------------------
-import csv
-import json
-import os
-import signal
-import subprocess
-import time
-import sys
-
-import ddpg_numpy as dd
-import evaluate
-import train
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TINY = ["--max-steps", "60", "--buffer-size", "300", "--batch-size", "16", "--hidden", "16,16",
