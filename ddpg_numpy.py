@@ -237,6 +237,7 @@ class DDPG:
         self._unit_box = bool(np.all(self.a_off == 0) and np.all(self.a_gain == 1))
         self.actor = MLP([S, *hidden, A], actor_out, (seed, 1), dt, last_init=LAST_INIT)  # Fig. 4
         self.critic = MLP([S + A, *hidden, 1], "linear", (seed, 2), dt)                  # Fig. 5
+        # the critic approximates Q^mu(s, a) of eq. (2); Q(s, mu(s)) is then V^mu(s), eq. (1)
         self.actor_targ = MLP([S, *hidden, A], actor_out, (seed, 1), dt)
         self.critic_targ = MLP([S + A, *hidden, 1], "linear", (seed, 2), dt)
         self.actor_targ.theta[...] = self.actor.theta      # targets start as exact copies

@@ -259,6 +259,56 @@ def save_figures(all_results, out, scenario, show=False):
     return paths
 
 
+def save_coverage_figure(out):
+    """Fig. 3c/3d analogue: the rays of layouts A and B from a pose near a wall, seen from above."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(10, 5))
+    for ax, layout in zip(axes, ("a", "b")):
+        e = quadenv.QuadEnv(layout=layout)
+        _, info = e.reset(seed=0, options={"pos": [3.3, 3.6, 3.0], "vel": [0, 0, 0],
+                                           "angvel": [0, 0, 0], "quat": quadenv.yaw_quat(0.35)})
+        m, d = e.model, e.data
+        for name, reading in zip(quadenv.LAYOUTS[layout], info["ranges"]):
+            site = m.site(name).id
+            p, u = d.site_xpos[site], d.site_xmat[site].reshape(3, 3)[:, 2]   # ray along site z
+            if abs(u[2]) > 0.5:
+                continue                                    # up and down: not in a top view
+            q = p + reading * u
+            ax.plot([p[0], q[0]], [p[1], q[1]], color="tab:red" if reading < 1 else "tab:blue")
+            ax.plot(*q[:2], "k.", ms=3)
+        ax.axvline(4.5, color="k", lw=3), ax.axhline(4.5, color="k", lw=3)
+        ax.set(xlim=(0.5, 4.7), ylim=(0.8, 4.7), aspect="equal",
+               title=f"layout {layout.upper()}: {e.n_ranges} rangefinders (red: under 1 m)")
+    fig.suptitle("Coverage near a corner (cf. Fig. 3c, 3d); walls at x, y = 4.5 m")
+    fig.tight_layout()
+    path = savefig(fig, out, "coverage.png")
+    plt.close(fig)
+    return path
+
+
+def save_gif(make, env, seed, options, path, fps=25):
+    """A GIF of one flight from the chase camera; needs an OpenGL context (MUJOCO_GL=egl)."""
+    import mujoco
+    from PIL import Image
+    try:
+        renderer = mujoco.Renderer(env.model, 240, 320)
+    except Exception as e:   # no OpenGL here: say so in one line
+        fail(f"--gif needs an OpenGL context (try MUJOCO_GL=egl or osmesa): {type(e).__name__}")
+    controller, (obs, _) = make(seed), env.reset(seed=seed, options=options)
+    frames, every = [], max(1, round(1 / (fps * env.dt)))
+    for k in range(10**9):
+        obs, _, terminated, truncated, _ = env.step(controller(obs))
+        if k % every == 0:
+            renderer.update_scene(env.data, camera="chase")
+            frames.append(Image.fromarray(renderer.render()))
+        if terminated or truncated:
+            break
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=1000 // fps, loop=0)
+    return path
+
+
 def savefig(fig, out, name):
     path = os.path.join(out, name)
     fig.savefig(path, dpi=100)
@@ -343,6 +393,8 @@ def parse_args(argv=None):
     add("--no-figures", action="store_true", help="only the table")
     add("--show", action="store_true", help="also open the figures in a window")
     add("--viewer", action="store_true", help="fly the controller live in MuJoCo's viewer")
+    add("--gif", help="also write a GIF of the first episode here (needs MUJOCO_GL=egl or osmesa)")
+    add("--coverage", action="store_true", help="also draw the sensor coverage of both layouts")
     args = p.parse_args(argv)
     names = [c for c in args.controller.split(",") if c]
     bad = [c for c in names if c not in CONTROLLERS]
@@ -396,6 +448,14 @@ def main(argv=None):
         os.makedirs(out, exist_ok=True)
         for path in save_figures(results, out, args.scenario, args.show):
             print(f"wrote {path}")
+    if args.coverage:
+        os.makedirs(out, exist_ok=True)
+        print(f"wrote {save_coverage_figure(out)}")
+    if args.gif:
+        name, (make, env) = next(iter(controllers.items()))
+        base = TEST_SEEDS if args.scenario == "test" else WALL_SEEDS
+        path = save_gif(make, env, base, start_options(args.scenario, base), args.gif)
+        print(f"wrote {path} ({name}, first {args.scenario} episode)")
     return 0
 
 

@@ -28,6 +28,11 @@
     </default>
   </default>
 
+  <!-- A brighter headlight so GIFs from the chase camera are readable. -->
+  <visual>
+    <headlight ambient="0.4 0.4 0.4" diffuse="0.6 0.6 0.6"/>
+  </visual>
+
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="512" height="512"
              rgb1="0.25 0.3 0.35" rgb2="0.35 0.4 0.45"/>
@@ -52,6 +57,8 @@
          rotors 4 x 0.015 = 0.15 kg (the authors' model: about 0.15 kg). -->
     <body name="quad" pos="0 0 3" childclass="quad">
       <freejoint name="root"/>
+      <!-- A camera that follows the drone from behind and above, for GIFs and the viewer. -->
+      <camera name="chase" mode="trackcom" pos="0 -2.2 1.2" xyaxes="1 0 0 0 0.48 0.88"/>
       <geom name="plate" type="box" size="0.1 0.1 0.01" mass="0.07"/>
       <!-- Arms at 45 degrees, 0.22 m from the centre to the rotor axis. -->
       <geom name="arm1" type="capsule" size="0.008" fromto="0 0 0  0.15556349  0.15556349 0" mass="0.005"/>

@@ -1,0 +1,166 @@
+"""Where the time goes: python bench.py [--json FILE] [--steps N]
+
+Medians over repeated timings after a warm-up, on the machine it runs on:
+1. raw MuJoCo steps of quad.xml, with and without rangefinders;
+2. QuadEnv.step() with random actions (resets included), and its ratio to (1);
+3. DDPG.learn() at batch 128 with the paper's sizes, float64 and float32, beside the
+   floor of the same matrix products and tanh calls timed alone; DDPG.act();
+4. end-to-end training steps per second (the loop of train.py);
+5. the share of env, act, learn and the rest in (4).
+"""
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
+import json
+import sys
+import time
+import timeit
+
+import mujoco
+import numpy as np
+
+import ddpg_numpy as dd
+import env as quadenv
+import train
+
+B, S, A, H = dd.BATCH_SIZE, 29, 4, dd.HIDDEN[0]
+
+
+def median_us(f, number, repeat=7):
+    """Median microseconds per call of f, after one warm-up call."""
+    f()
+    return float(np.median(timeit.repeat(f, number=number, repeat=repeat))) / number * 1e6
+
+
+def physics_us(with_ranges):
+    """Microseconds per 0.01 s control step of bare mj_step on quad.xml (layout A)."""
+    spec = mujoco.MjSpec.from_file(quadenv.XML_PATH)
+    for sensor in list(spec.sensors):
+        rangefinder = sensor.type == mujoco.mjtSensor.mjSENS_RANGEFINDER
+        if rangefinder and (not with_ranges or sensor.name not in quadenv.LAYOUTS["a"]):
+            spec.delete(sensor)
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    d.qpos[0:3] = [3.0, 2.0, 1.5]          # near a wall and the floor: most rays hit
+    return median_us(lambda: mujoco.mj_step(m, d), 2000)
+
+
+def env_step_us():
+    """Microseconds per QuadEnv.step() with uniform random rotor commands, resets included."""
+    e, rng = quadenv.QuadEnv(), np.random.default_rng(0)
+    e.reset(seed=0)
+
+    def step():
+        _, _, term, trunc, _ = e.step(rng.uniform(0.0, 1.0, 4))
+        if term or trunc:
+            e.reset()
+    return median_us(step, 2000)
+
+
+def floor_calls(dt):
+    """The matrix products (shapes as learn() lays them out) and tanh calls of one update."""
+    rng = np.random.default_rng(0)
+    N = lambda r, c: rng.standard_normal((r, c)).astype(dt)
+    T = lambda r, c: rng.standard_normal((c, r)).astype(dt).T
+    fwd = lambda n_in, n_out: [(N(H, n_in + 1), N(n_in + 1, B)), (N(H, H + 1), N(H + 1, B)),
+                               (N(n_out, H + 1), N(H + 1, B))]
+    bwd = lambda n_in, n_out: [(N(n_out, B), T(B, H + 1)), (T(H, n_out), N(n_out, B)),
+                               (N(H, B), T(B, H + 1)), (T(H, H), N(H, B)), (N(H, B), T(B, n_in + 1))]
+    products = (fwd(S, A) + fwd(S + A, 1)                    # target y: mu_targ, Q_targ
+                + fwd(S + A, 1) + bwd(S + A, 1)              # critic step, eq. (3)
+                + fwd(S, A) + fwd(S + A, 1)                  # actor step forwards, eq. (4)
+                + [(T(H, 1), N(1, B)), (T(H, H), N(H, B)), (T(A, H), N(H, B))]   # dQ/da
+                + bwd(S, A))                                 # actor backward
+    calls = []
+    for a, b in products:
+        out = np.empty((a.shape[0], b.shape[1]), dt)
+        calls.append(lambda a=a, b=b, out=out: np.matmul(a, b, out=out))
+    x = N(H, B)
+    y = np.empty_like(x)
+    calls += [lambda: np.tanh(x, out=y)] * 10               # 2 per forward pass of 5 passes
+    return calls
+
+
+def agent_us(dtype):
+    """(learn us, floor us, act us) for the paper's sizes in dtype."""
+    agent, rng = dd.DDPG(S, A, seed=0, dtype=dtype), np.random.default_rng(1)
+    for _ in range(2 * B):
+        agent.remember(rng.standard_normal(S), rng.uniform(0, 1, A), rng.standard_normal(),
+                       rng.standard_normal(S), rng.random() < 0.05)
+    obs = rng.standard_normal(S)
+    learn = median_us(agent.learn, 200)
+    floor = sum(median_us(c, 300, 5) for c in floor_calls(dtype))
+    act = median_us(lambda: agent.act(obs, 0.5, 0.3, rng), 3000)
+    return learn, floor, act
+
+
+def training_loop(steps, dtype="float32"):
+    """train.py's inner loop on the paper preset, timed per part: (steps/s, shares)."""
+    cfg = dict(train.PAPER, reward="paper", layout="a", seed=0, episodes=10**9, hidden="64,64",
+               buffer_size=dd.BUFFER_SIZE, batch_size=dd.BATCH_SIZE, dtype=dtype, noise_switch=0)
+    env = train.make_env(cfg)
+    agent, rng = train.make_agent(cfg, env), np.random.default_rng(0)
+    s, _ = env.reset(seed=0)
+    parts, clock = {"env": 0.0, "act": 0.0, "learn": 0.0, "remember": 0.0}, time.perf_counter
+    t_start = clock()
+    for _ in range(steps):
+        t0 = clock()
+        a = agent.act(s, cfg["noise_mean_after"], cfg["noise_std"], rng)
+        t1 = clock()
+        s2, r, terminated, truncated, _ = env.step(a)
+        t2 = clock()
+        agent.remember(s, a, r, s2, terminated)
+        t3 = clock()
+        agent.learn()
+        t4 = clock()
+        s = s2
+        if terminated or truncated:
+            s, _ = env.reset()
+        parts["act"] += t1 - t0
+        parts["env"] += t2 - t1
+        parts["remember"] += t3 - t2
+        parts["learn"] += t4 - t3
+    total = clock() - t_start
+    shares = {k: v / total for k, v in parts.items()}
+    shares["rest"] = 1.0 - sum(shares.values())
+    return steps / total, shares
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", help="also write the numbers to this file")
+    p.add_argument("--steps", type=int, default=20_000, help="training steps timed in (4)")
+    args = p.parse_args(argv)
+    raw, bare = physics_us(True), physics_us(False)
+    env_us = env_step_us()
+    r = {"mj_step_us": raw, "mj_step_per_s": 1e6 / raw, "mj_step_no_ranges_us": bare,
+         "env_step_us": env_us, "env_step_per_s": 1e6 / env_us, "env_over_raw": env_us / raw}
+    for dtype in ("float64", "float32"):
+        learn, floor, act = agent_us(dtype)
+        r.update({f"learn_us_{dtype}": learn, f"floor_us_{dtype}": floor,
+                  f"learn_over_floor_{dtype}": learn / floor, f"act_us_{dtype}": act})
+    r["train_steps_per_s"], r["train_shares"] = training_loop(args.steps)
+    rows = [("1. mj_step, 14 rangefinders", f"{raw:.1f} us", f"{1e6 / raw:,.0f} /s"),
+            ("1. mj_step, no rangefinders", f"{bare:.1f} us", f"{1e6 / bare:,.0f} /s"),
+            ("2. QuadEnv.step(), random", f"{env_us:.1f} us", f"{env_us / raw:.2f} x raw"),
+            ("3. learn() float64", f"{r['learn_us_float64']:.0f} us",
+             f"{r['learn_over_floor_float64']:.2f} x floor {r['floor_us_float64']:.0f} us"),
+            ("3. learn() float32", f"{r['learn_us_float32']:.0f} us",
+             f"{r['learn_over_floor_float32']:.2f} x floor {r['floor_us_float32']:.0f} us"),
+            ("3. act() float32", f"{r['act_us_float32']:.1f} us", ""),
+            (f"4. training, float32, {args.steps} steps", f"{r['train_steps_per_s']:,.0f} steps/s", ""),
+            ("5. shares", ", ".join(f"{k} {v:.0%}" for k, v in r["train_shares"].items()), "")]
+    for name, a, b in rows:
+        print(f"{name:<36}{a:>18}  {b}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(r, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
