@@ -26,6 +26,7 @@ import env as quadenv
 # constants of env.py and ddpg_numpy.py that these name)
 PAPER = {                              # IV.A, IV.B, Table I, the authors' code
     "collision_penalty": quadenv.COLLISION_PENALTY,  # eq. (9)
+    "buffer_size": dd.BUFFER_SIZE,     # Table I
     "max_steps": quadenv.MAX_STEPS,    # 2000 x 0.01 s = 20 s
     "action_repeat": 1,                # one action per 0.01 s (100 Hz)
     "action": "rotor",                 # a = rotor commands in [0, 1], actor output clipped (IV.A)
@@ -47,6 +48,7 @@ IMPROVED = dict(PAPER, **{             # past the paper: see README "Departures"
     "obs_extras": "prev_action,range_delta",  # memory: the paper's state has no velocity
     "noise_mean": 0.0, "noise_mean_after": 0.0, "noise_std": 0.1,
     "actor_lr": 1e-4, "critic_lr": 1e-3,
+    "buffer_size": 200_000,            # 4x Table I: 50k forgot crashes and oscillated
     "warmup": 5000, "curriculum": 300, "eval_every": 25,
 })
 PRESETS = {"paper": PAPER, "improved": IMPROVED}
@@ -68,6 +70,11 @@ def fail(msg):
     sys.exit(EXIT_BAD_INPUT)
 
 
+def preset_help(key):
+    """' (paper X; improved Y)': the defaults a flag takes, read from the presets."""
+    return f" (paper {PAPER[key]!r}; improved {IMPROVED[key]!r})"
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.error = fail  # argparse's own complaints become one line, status 2
@@ -76,27 +83,34 @@ def parse_args(argv=None):
     add("--seed", type=int, default=0, help="seeds every random stream: same seed, same run")
     add("--reward", default="paper", help="paper: eq. (10); improved: V.C's fixes (a preset)")
     add("--layout", default="a", help="rangefinders: a (Fig. 3a, 14) or b (Fig. 3b, 10)")
-    add("--collision-penalty", type=float, help="eq. (9) penalty (paper 5000; improved 50)")
-    add("--max-steps", type=int, help="episode cap in 0.01 s steps (2000 = 20 s, authors' code)")
-    add("--action-repeat", type=int, help="0.01 s steps per decision (paper 1 = 100 Hz)")
-    add("--action", help="rotor: commands in [0, 1] (IV.A); hover: u in [-1, 1] around 0.34")
-    add("--actor-out", help="actor output: clip (Fig. 4), tanh or sigmoid")
-    add("--obs-extras", help="memory after the 29 inputs: prev_action,range_delta,velocity")
-    add("--noise-mean", type=float, help="exploration noise mean before the switch (IV.B: 0.5)")
-    add("--noise-mean-after", type=float, help="noise mean after the switch (IV.B: 0.0)")
-    add("--noise-std", type=float, help="exploration noise std (IV.B: 0.3)")
+    add("--collision-penalty", type=float, help="eq. (9) penalty" + preset_help("collision_penalty"))
+    add("--max-steps", type=int, help="episode cap in 0.01 s steps (20 s, authors' code)" + preset_help("max_steps"))
+    add("--action-repeat", type=int, help="0.01 s steps per decision" + preset_help("action_repeat"))
+    add("--action", help="rotor: commands in [0, 1] (IV.A); hover: u in [-1, 1] around 0.34"
+        + preset_help("action"))
+    add("--actor-out", help="actor output: clip (Fig. 4), tanh or sigmoid" + preset_help("actor_out"))
+    add("--obs-extras", help=f"memory after the 29 inputs, from {','.join(quadenv.OBS_EXTRAS)}"
+        + preset_help("obs_extras"))
+    add("--noise-mean", type=float, help="exploration noise mean before the switch (IV.B)" + preset_help("noise_mean"))
+    add("--noise-mean-after", type=float, help="noise mean after the switch (IV.B)" + preset_help("noise_mean_after"))
+    add("--noise-std", type=float, help="exploration noise std (IV.B)" + preset_help("noise_std"))
     add("--noise-switch", type=int, help="episode of the noise switch (default: half the episodes)")
-    add("--buffer-size", type=int, default=dd.BUFFER_SIZE, help="replay buffer (Table I)")
-    add("--batch-size", type=int, default=dd.BATCH_SIZE, help="minibatch (Table I)")
-    add("--actor-lr", type=float, help="actor Adam step (Table I: 0.001)")
-    add("--critic-lr", type=float, help="critic Adam step (Table I: 0.002)")
-    add("--gamma", type=float, help="discount, eq. (3) (Table I: 0.99)")
-    add("--tau", type=float, help="target weight on the old target, eq. (5), (6) (Table I: 0.995)")
-    add("--hidden", default=",".join(map(str, dd.HIDDEN)), help="hidden sizes (Table I: 64,64)")
+    add("--buffer-size", type=int, help="replay buffer (Table I)" + preset_help("buffer_size"))
+    add("--batch-size", type=int, default=dd.BATCH_SIZE,
+        help=f"minibatch (Table I: {dd.BATCH_SIZE})")
+    add("--actor-lr", type=float, help="actor Adam step (Table I)" + preset_help("actor_lr"))
+    add("--critic-lr", type=float, help="critic Adam step (Table I)" + preset_help("critic_lr"))
+    add("--gamma", type=float, help="discount, eq. (3) (Table I)" + preset_help("gamma"))
+    add("--tau", type=float, help="weight on the old target, eq. (5), (6) (Table I)"
+        + preset_help("tau"))
+    add("--hidden", default=",".join(map(str, dd.HIDDEN)), help="hidden sizes (Table I, Fig. 4, 5)")
     add("--dtype", default="float32", help="float32 (fast, default) or float64 (exact)")
-    add("--warmup", type=int, help="uniformly random actions for this many steps before learning")
-    add("--curriculum", type=int, help="episodes over which starts move from Table III to II")
-    add("--eval-every", type=int, help="validate every N episodes and keep best.npz (0: never)")
+    add("--warmup", type=int, help="uniformly random actions for this many steps before learning"
+        + preset_help("warmup"))
+    add("--curriculum", type=int, help="episodes over which starts move from Table III to II"
+        + preset_help("curriculum"))
+    add("--eval-every", type=int, help="validate every N episodes and keep best.npz (0: never)"
+        + preset_help("eval_every"))
     add("--max-minutes", type=float, default=0.0, help="stop (and save) after this wall time")
     add("--out", help="output folder (default runs/<reward>-seed<seed>)")
     add("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, help="episodes between checkpoints")
