@@ -319,7 +319,7 @@ class QuadEnv:
         self.t = 0
         self._u_prev = np.zeros(self.act_dim)   # as if the last command were hover
         self._ranges_prev = self.ranges()
-        obs = self._observation()
+        obs = self._observation(self._u_prev)
         return obs, self._info(obs, self._u_prev, collided=False, unstable=False)
 
     def step(self, action):
@@ -340,7 +340,7 @@ class QuadEnv:
                 break
         self.t += 1
         # a diverged state is never returned: keep the last good reading
-        obs = self._last_obs if unstable else self._observation()
+        obs = self._last_obs if unstable else self._observation(u)
         info = self._info(obs, u, collided, unstable)
         reward = sum(info["reward_terms"].values())  # eq. (10) = (7) + (8) + (9)
         terminated = collided
@@ -366,20 +366,21 @@ class QuadEnv:
         v = d.qvel
         return bool(v @ v < 1e12)  # False for NaN too
 
-    def _observation(self):
-        """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A, SI units; then extras."""
+    def _observation(self, u):
+        """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A, SI units; then extras.
+        u (4,): the command just applied, around hover (for the prev_action memory)."""
         d = self.data
         obs = np.concatenate((d.xmat[self._body], d.sensordata[self._acc:]))  # (9 + 3 + 3 + n,)
         obs[15:] = readings_to_ranges(obs[15:])
         if self.obs_extras:
-            obs = np.concatenate([obs] + [self._extra(e, obs[15:]) for e in self.obs_extras])
+            obs = np.concatenate([obs] + [self._extra(e, obs[15:], u) for e in self.obs_extras])
         self._last_obs = obs  # kept so that a diverged step can report the last finite reading
         return obs
 
-    def _extra(self, name, ranges):
+    def _extra(self, name, ranges, u):
         """One block of memory for the observation (the paper's has none)."""
         if name == "prev_action":
-            return self._u_prev
+            return u
         if name == "range_delta":
             return ranges - self._ranges_prev
         return self.rotation().T @ self.data.qvel[0:3]   # "velocity": body frame, m/s

@@ -959,3 +959,66 @@ def test_gymnasium_missing_gives_the_install_hint(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium", None)   # as if it were not installed
     with pytest.raises(ImportError, match="pip install gymnasium"):
         quadenv.make_gymnasium_env()
+
+
+# ---------------------------------------------------------------------------------
+# Past the paper (issue 5): the improved reward and the options it uses
+# ---------------------------------------------------------------------------------
+def test_improved_reward_terms_hand_worked():
+    assert quadenv.yaw_rate_penalty(np.array([0.0, 0.0, 2.0]), 0.2) == pytest.approx(-0.8)
+    assert quadenv.angular_velocity_penalty(np.array([1.0, 2.0, 3.0]), 0.01) == pytest.approx(-0.05)
+    assert quadenv.linear_velocity_penalty(np.array([1.0, 2.0, 2.0]), 0.1) == pytest.approx(-0.9)
+    size, change = quadenv.action_penalty(np.array([1.0, 0, 0, 0]), np.array([0, 0.5, 0, 0]), 0.05, 0.1)
+    assert (size, change) == (pytest.approx(-0.05), pytest.approx(-0.1 * 1.25))
+    w = quadenv.IMPROVED_WEIGHTS
+    z4, z3 = np.zeros(4), np.zeros(3)
+    terms = quadenv.improved_reward_terms(0.3, 0.4, np.full(14, 3.0), False, 50.0,
+                                          np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.5]), z4, z4)
+    assert terms["alive"] == w["alive"]
+    assert terms["orientation"] == pytest.approx(-0.5 * w["orientation"])       # x eq. (7)
+    assert terms["ranges"] == pytest.approx(14 * w["ranges"])                   # x eq. (8)
+    assert terms["collision"] == 0.0
+    assert terms["yaw_rate"] == pytest.approx(-0.25 * w["yaw_rate"])
+    assert terms["linear_velocity"] == pytest.approx(-w["linear_velocity"])
+    crash = quadenv.improved_reward_terms(0, 0, np.full(14, 0.5), True, 50.0, z3, z3, z4, z4)
+    assert crash["collision"] == -50.0 and crash["ranges"] == pytest.approx(-14 * 14 * w["ranges"])
+
+
+def test_paper_reward_is_unchanged_by_the_improved_option():
+    paper, improved = QuadEnv(), QuadEnv(reward="improved")
+    assert paper.collision_penalty == 5000.0 and improved.collision_penalty == 50.0
+    assert paper.reward_term_names() == ["orientation", "ranges", "collision"]
+    e, obs, _ = still_env([3.8, 0.0, 2.0], quat_from_euler(0.1, 0.2, 0.0))
+    _, r, _, _, info = e.step(np.full(4, 0.34))
+    by_hand = (-math.hypot(info["roll"], info["pitch"])
+               + sum(-14 if d < 1 else d / 3 for d in info["ranges"]))     # eq. (7) + (8)
+    assert r == pytest.approx(by_hand, rel=1e-12)
+
+
+def test_hover_actions_action_repeat_and_memory():
+    e, obs, _ = still_env([0, 0, 3], reward="improved", action="hover", action_repeat=2,
+                          obs_extras=["prev_action", "range_delta"])
+    assert e.obs_dim == 29 + 4 + 14 and e.dt == pytest.approx(0.02)
+    assert np.all(e.action_space.low == -1) and np.all(e.action_space.high == 1)
+    u = np.array([0.0, 1.0, -1.0, 5.0])
+    obs2, r, _, _, info = e.step(u)
+    assert np.allclose(e.data.ctrl, [0.34, 0.49, 0.19, 0.49])        # 0.34 + 0.15 clip(u)
+    assert e.data.time == pytest.approx(0.02)                          # two 0.01 s steps
+    assert np.allclose(obs2[29:33], [0.0, 1.0, -1.0, 1.0])             # the command just given
+    assert np.allclose(obs2[33:], obs2[15:29] - obs[15:29])            # change of each range
+    assert sum(info["reward_terms"].values()) == pytest.approx(r)
+
+
+def test_episode_state_round_trip_continues_identically():
+    e = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
+    e.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        e.step(rng.uniform(-1, 1, 4))
+    state = json.loads(json.dumps(e.get_state()))       # it survives a JSON round trip
+    actions = rng.uniform(-1, 1, (30, 4))
+    first = [e.step(a)[0] for a in actions]
+    f = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
+    f.reset(seed=99)
+    f.set_state(state)
+    assert all(np.array_equal(x, f.step(a)[0]) for x, a in zip(first, actions))
