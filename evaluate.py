@@ -172,7 +172,7 @@ def evaluate(controllers, scenario, episodes, max_steps=None):
 
 # ---- output
 COLUMNS = [("survived", "survived", "{}/{}"), ("mean_time_s", "time s", "{:.2f}"),
-           ("mean_return", "return", "{:.1f}"), ("mean_abs_roll_deg", "|roll|", "{:.1f}"),
+           ("mean_paper_return", "eq.10 ret", "{:.0f}"), ("mean_abs_roll_deg", "|roll|", "{:.1f}"),
            ("mean_abs_pitch_deg", "|pitch|", "{:.1f}"), ("mean_abs_yaw_rate_dps", "|yaw rate|", "{:.0f}"),
            ("closest_wall_m", "wall m", "{:.2f}"), ("crashes", "crashes", "{}"),
            ("mean_speed", "speed m/s", "{:.2f}"), ("near_start_share", "<1 m start", "{:.0%}")]

@@ -1022,3 +1022,15 @@ def test_episode_state_round_trip_continues_identically():
     f.reset(seed=99)
     f.set_state(state)
     assert all(np.array_equal(x, f.step(a)[0]) for x, a in zip(first, actions))
+
+
+def test_diverging_run_stops_and_keeps_the_last_good_checkpoint(tmp_path):
+    out = str(tmp_path / "dv")
+    p = run_cli("train.py", "--episodes", "50", "--critic-lr", "1e30", "--actor-lr", "1e30",
+                "--warmup", "200", "--checkpoint-every", "1", "--out", out, *TINY)
+    assert p.returncode == 3 and "Traceback" not in p.stderr
+    assert p.stderr.strip().count("\n") == 0 and "diverged" in p.stderr
+    logged = len(read_log(out))
+    assert f"episode {logged} was the last logged" in open(os.path.join(out, "train.log")).read()
+    agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
+    assert agent.meta["episode"] == logged and np.all(np.isfinite(agent.critic.theta))

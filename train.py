@@ -372,6 +372,8 @@ def train(cfg, agent, env, st, rngs, in_episode, out):
             else:
                 a = agent.act(s, mean, cfg["noise_std"], rngs["noise"])
             s2, r, terminated, truncated, info = env.step(a)
+            if not math.isfinite(r + s2.sum()):       # never store a non-finite transition
+                raise Stop(f"non-finite transition at episode {st['episode'] + 1}")
             agent.remember(s, a, r, s2, terminated)   # a time limit is not terminal
             if st["total_steps"] >= cfg["warmup"]:
                 stats = agent.learn()
@@ -433,8 +435,9 @@ def train(cfg, agent, env, st, rngs, in_episode, out):
             f"({st['total_steps'] / max(1e-9, st['wall']):.0f} steps/s); saved {ckpt}")
         return 0
     except Stop as e:
-        say(f"training diverged: {e}; the last good checkpoint {ckpt} is kept "
-            f"(episode {st['episode']} was the last logged)")
+        kept = (f"the last good checkpoint {ckpt} is kept" if os.path.exists(ckpt)
+                else "no checkpoint had been written yet")
+        say(f"training diverged: {e}; {kept} (episode {st['episode']} was the last logged)")
         print(f"train.py: error: training diverged: {e}", file=sys.stderr)
         return EXIT_DIVERGED
     finally:
@@ -480,7 +483,8 @@ def main(argv=None):
         print(f"training {cfg['reward']} reward, seed {cfg['seed']}, {cfg['episodes']} episodes "
               f"-> {out}")
     mark_latest(out)
-    return train(cfg, agent, env, st, rngs, in_episode, out)
+    with np.errstate(over="ignore", invalid="ignore"):   # a diverging run is caught and reported
+        return train(cfg, agent, env, st, rngs, in_episode, out)
 
 
 if __name__ == "__main__":
