@@ -1034,3 +1034,21 @@ def test_diverging_run_stops_and_keeps_the_last_good_checkpoint(tmp_path):
     assert f"episode {logged} was the last logged" in open(os.path.join(out, "train.log")).read()
     agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
     assert agent.meta["episode"] == logged and np.all(np.isfinite(agent.critic.theta))
+
+
+def test_shipped_model_loads_and_flies_table_III_starts():
+    assert os.path.getsize(evaluate.PRETRAINED) < 1_000_000
+    agent = dd.DDPG.load(evaluate.PRETRAINED)
+    e = QuadEnv(**agent.env_kwargs)            # the environment it was trained in, rebuilt
+    assert e.obs_dim == agent.obs_dim and agent.env_kwargs["reward"] == "improved"
+    for seed in range(3):
+        r = evaluate.run_episode(e, evaluate.agent_controller(agent), 8000 + seed, {"init": "test"})
+        assert r["survived"] and r["time"] == pytest.approx(20.0)
+
+
+def test_evaluate_without_a_run_uses_the_shipped_model(tmp_path):
+    p = subprocess.run([sys.executable, os.path.join(HERE, "evaluate.py"), "--controller", "agent",
+                        "--episodes", "1", "--no-figures"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "shipped model" in p.stdout and "1/1" in p.stdout
