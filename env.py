@@ -116,10 +116,12 @@ def improved_reward_terms(roll, pitch, ranges, collided, penalty, vel, angvel, u
 
 # ---- small pure helpers
 def euler_zyx(R):
-    """Roll, pitch, yaw (rad) of a body-to-world rotation R (3, 3), R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    roll = math.atan2(R[2, 1], R[2, 2])
-    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
-    yaw = math.atan2(R[1, 0], R[0, 0])
+    """Roll, pitch, yaw (rad) of a body-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll),
+    given as its 9 entries row-major (9,) or as a (3, 3) matrix."""
+    R = np.ravel(R).tolist()              # Python floats: cheaper to index than numpy scalars
+    roll = math.atan2(R[7], R[8])         # atan2(R21, R22)
+    pitch = math.asin(max(-1.0, min(1.0, -R[6])))   # -asin(R20)
+    yaw = math.atan2(R[3], R[0])          # atan2(R10, R00)
     return roll, pitch, yaw
 
 
@@ -134,7 +136,7 @@ def readings_to_ranges(raw):
     A miss (no geom along the ray within reach) is -1 in MuJoCo; it means "farther
     than the cut-off", so it reads as the 3 m cut-off. The one place this is handled.
     """
-    return np.where(raw < 0.0, RANGE_CUTOFF, raw)
+    return np.where(raw < 0.0, RANGE_CUTOFF, raw)  # (n,)
 
 
 def inside_room(pos):
@@ -216,6 +218,7 @@ class QuadEnv:
         self.observation_space = Box(*self._observation_bounds(sizes))
         low = 0.0 if action == "rotor" else -1.0
         self.action_space = Box(np.full(self.act_dim, low), np.ones(self.act_dim))
+        self._uses_u = reward == "improved" or "prev_action" in self.obs_extras
         self.np_random = None
         self.t = 0
 
@@ -250,10 +253,11 @@ class QuadEnv:
         return readings_to_ranges(self.data.sensordata[self._ranges])
 
     def rotor_commands(self, action):
-        """The agent's action (4,) -> rotor commands (4,) in [0, 1]."""
+        """The agent's action (4,) -> rotor commands [4 floats] in [0, 1]."""
+        a = action.tolist()                   # 4 Python floats: cheaper than numpy calls
         if self.action_kind == "hover":
-            action = HOVER_COMMAND + HOVER_AUTHORITY * np.minimum(np.maximum(action, -1.0), 1.0)
-        return np.minimum(np.maximum(action, 0.0), 1.0)
+            a = [HOVER_COMMAND + HOVER_AUTHORITY * min(max(x, -1.0), 1.0) for x in a]
+        return [min(max(x, 0.0), 1.0) for x in a]
 
     def obs_scale(self):
         """Per-input divisors (obs_dim,) that bring each observation block to about [-1, 1]."""
@@ -331,7 +335,8 @@ class QuadEnv:
         if not math.isfinite(a.sum()):
             raise ValueError(f"action must be finite, got {a}")
         self.data.ctrl[:] = self.rotor_commands(a)
-        u = (self.data.ctrl - HOVER_COMMAND) / HOVER_AUTHORITY   # the command around hover
+        # the command around hover, for the improved reward and the prev_action memory
+        u = (self.data.ctrl - HOVER_COMMAND) / HOVER_AUTHORITY if self._uses_u else self._u_prev
         collided = unstable = False
         for _ in range(self.action_repeat):
             unstable = not self._advance()
@@ -370,8 +375,8 @@ class QuadEnv:
         """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A, SI units; then extras.
         u (4,): the command just applied, around hover (for the prev_action memory)."""
         d = self.data
-        obs = np.concatenate((d.xmat[self._body], d.sensordata[self._acc:]))  # (9 + 3 + 3 + n,)
-        obs[15:] = readings_to_ranges(obs[15:])
+        raw = d.sensordata[self._acc:]                                        # (3 + 3 + n,)
+        obs = np.concatenate((d.xmat[self._body], raw[:6], readings_to_ranges(raw[6:])))
         if self.obs_extras:
             obs = np.concatenate([obs] + [self._extra(e, obs[15:], u) for e in self.obs_extras])
         self._last_obs = obs  # kept so that a diverged step can report the last finite reading
@@ -400,12 +405,13 @@ class QuadEnv:
 
     def _info(self, obs, u, collided, unstable):
         """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover."""
-        roll, pitch, yaw = euler_zyx(obs[:9].reshape(3, 3))
+        roll, pitch, yaw = euler_zyx(obs[:9])
         ranges = obs[15:15 + self.n_ranges]
         if unstable:  # the physics holds NaN: report where it last was
             pos, vel, angvel = (self._last_info[k] for k in ("pos", "vel", "angvel"))
         else:
-            pos, vel, angvel = self.position(), self.velocity(), self.angular_velocity()
+            qvel = self.data.qvel.copy()             # one copy: world velocity, body rates
+            pos, vel, angvel = self.position(), qvel[0:3], qvel[3:6]
         terms = self.reward_terms(roll, pitch, ranges, collided, vel, angvel, u, self._u_prev)
         self._u_prev, self._ranges_prev = u, ranges
         self._last_info = {"reward_terms": terms, "roll": roll, "pitch": pitch, "yaw": yaw,

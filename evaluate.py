@@ -56,9 +56,9 @@ def pd_controller(dt, layout="a"):
     g, k, memory = 9.81, PD, {}
 
     def act(obs):
-        R, omega, r = obs[:9].reshape(3, 3), obs[12:15], obs[15:21]  # r: +x -x +y -y up down
+        R, omega, r = obs[:9], obs[12:15], obs[15:21]        # r: +x -x +y -y up down
         roll, pitch, _ = quadenv.euler_zyx(R)
-        tilt = R[2, 2]                                        # cos of the tilt
+        tilt = R[8]                                           # R22: cos of the tilt
         z = r[5] * tilt if r[5] < 2.9 else (6.0 - r[4] * tilt if r[4] < 2.9 else k["z_ref"])
         prev = memory.get("prev", (z, r))
         vz = (z - prev[0]) / dt                               # height rate from the ranges
