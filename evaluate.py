@@ -112,11 +112,12 @@ def run_episode(env, controller, seed, options, trace=False):
         a = controller(obs)
         obs, r, terminated, truncated, info = env.step(a)
         total += r
-        paper_total += paper_return_of_step(info, env)
+        step_eq10 = paper_return_of_step(info, env)
+        paper_total += step_eq10
         for k in ("roll", "pitch", "yaw"):
             steps[k].append(info[k])
         steps["yaw_rate"].append(info["angvel"][2])
-        steps["reward"].append(r)
+        steps["reward"].append(step_eq10 / env.action_repeat)   # eq. (10) per 0.01 s, any agent
         steps["rotors"].append(env.data.ctrl.copy())
         steps["pos"].append(info["pos"])
         steps["speed"].append(float(np.linalg.norm(info["vel"])))
@@ -132,6 +133,7 @@ def run_episode(env, controller, seed, options, trace=False):
               "mean_abs_yaw_rate": math.degrees(np.mean(np.abs(steps["yaw_rate"]))),
               "closest_wall": float(min(steps["wall"])), "mean_speed": float(np.mean(steps["speed"])),
               "near_start_share": float(np.mean(steps["near_start"])), "crash_pos": None}
+    result["path"] = np.array(steps["pos"])             # (n + 1, 3), for the 3D figure
     if terminated:
         result["crash_pos"] = [float(x) for x in info["pos"]]
     if trace:
@@ -221,7 +223,7 @@ def save_figures(all_results, out, scenario, show=False):
             ax.plot(t, np.degrees(angle), label=name)
             ax.set_ylabel(f"{key} (deg)")
         axes[3].plot(t, tr["reward"], label=name)
-    axes[3].set(ylabel="reward (symlog)", xlabel="time (s)", yscale="symlog")
+    axes[3].set(ylabel="eq. (10) reward (symlog)", xlabel="time (s)", yscale="symlog")
     axes[0].set_title("first test case (cf. Fig. 8)")
     axes[0].legend()
     fig.tight_layout()
@@ -240,18 +242,17 @@ def save_figures(all_results, out, scenario, show=False):
     fig.tight_layout()
     paths.append(savefig(fig, out, f"rotors_{scenario}.png"))
 
-    fig = plt.figure(figsize=(6 * len(names), 5))
+    fig = plt.figure(figsize=(4.5 * len(names), 4.5))
     for j, name in enumerate(names):
         ax = fig.add_subplot(1, len(names), j + 1, projection="3d")
         for r in all_results[name]:
-            if "trace" in r:
-                p = r["trace"]["pos"]
-                ax.plot(p[:, 0], p[:, 1], p[:, 2], lw=1)
-        for r in all_results[name]:
+            p = r["path"]
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], lw=0.8)
             if r["crash_pos"] is not None:
                 ax.scatter(*r["crash_pos"], color="red", marker="x", s=40)
         ax.set(xlim=(-4.5, 4.5), ylim=(-4.5, 4.5), zlim=(0, 6), xlabel="x", ylabel="y", zlabel="z",
-               title=f"{name}: first run's path, crashes (x) of all runs")
+               title=f"{name}: {len(all_results[name])} flights, crashes marked x")
+    fig.subplots_adjust(left=0.0, right=0.97, top=0.92, bottom=0.04)
     paths.append(savefig(fig, out, f"trajectories_{scenario}.png"))
     if show:
         plt.show()
