@@ -274,7 +274,30 @@ def validate(agent, cfg):
     return survived + seconds / 100.0 - tilt / 10.0 - yaw_rate / 100.0, survived, tilt
 
 
+def keep_best(agent, cfg, st, path):
+    """Validate; save the agent to path if it beats the best so far. Returns a report line."""
+    score, survived, tilt = validate(agent, cfg)
+    if st["best"] is None or score > st["best"]:
+        st["best"] = score
+        agent.meta = {"episode": st["episode"], "validation_survived": survived,
+                      "validation_tilt_deg": tilt}
+        agent.save(path)
+    return (f"validation at episode {st['episode']}: {survived}/{len(VALIDATION_SEEDS)} "
+            f"survived, tilt {tilt:.1f} deg (best score {st['best']:.2f})")
+
+
 # ---- output: progress lines, the log, the Fig. 6 analogue
+def episode_row(st, ep, crashed, noise):
+    """One row of log.csv; floats as repr, so a resumed run can be compared bit for bit."""
+    n = max(1, ep["updates"])
+    critic, actor, q = (repr(float(x / n)) for x in ep["losses"])
+    return {"episode": st["episode"], "steps": st["total_steps"], "return": repr(float(ep["return"])),
+            "length": ep["length"], "crashed": int(crashed), "noise_mean": noise,
+            "critic_loss": critic, "actor_loss": actor, "q_mean": q,
+            "wall_seconds": f"{st['wall']:.2f}",
+            **{f"r_{k}": repr(float(v)) for k, v in ep["terms"].items()}}
+
+
 def progress_line(cfg, st, rows, t0_steps, t0):
     recent = rows[-100:]
     avg = lambda k: sum(float(r[k]) for r in recent) / max(1, len(recent))
@@ -393,26 +416,12 @@ def train(cfg, agent, env, st, rngs, in_episode, out):
             st["wall"] = wall0 + time.perf_counter()
             if terminated or truncated:
                 st["episode"] += 1
-                n = max(1, ep["updates"])
-                row = {"episode": st["episode"], "steps": st["total_steps"],
-                       "return": repr(float(ep["return"])), "length": ep["length"],
-                       "crashed": int(terminated), "noise_mean": mean,
-                       "critic_loss": repr(float(ep["losses"][0] / n)),
-                       "actor_loss": repr(float(ep["losses"][1] / n)),
-                       "q_mean": repr(float(ep["losses"][2] / n)), "wall_seconds": f"{st['wall']:.2f}",
-                       **{f"r_{k}": repr(float(v)) for k, v in ep["terms"].items()}}
+                row = episode_row(st, ep, terminated, mean)
                 writer.writerow(row)
                 log_f.flush()
                 rows.append(row)
                 if cfg["eval_every"] and st["episode"] % cfg["eval_every"] == 0:
-                    score, survived, tilt = validate(agent, cfg)
-                    if st["best"] is None or score > st["best"]:
-                        st["best"] = score
-                        agent.meta = {"episode": st["episode"], "validation_survived": survived,
-                                      "validation_tilt_deg": tilt}
-                        agent.save(os.path.join(out, "best.npz"))
-                    say(f"validation at episode {st['episode']}: {survived}/{len(VALIDATION_SEEDS)} "
-                        f"survived, tilt {tilt:.1f} deg (best score {st['best']:.2f})")
+                    say(keep_best(agent, cfg, st, os.path.join(out, "best.npz")))
                 now = time.perf_counter()
                 if st["episode"] % cfg["report_every"] == 0 or now - last_report > REPORT_SECONDS:
                     say(progress_line(cfg, st, rows, t0_steps, t0))
