@@ -1052,3 +1052,12 @@ def test_evaluate_without_a_run_uses_the_shipped_model(tmp_path):
                        text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert "shipped model" in p.stdout and "1/1" in p.stdout
+
+
+def test_a_finished_run_extended_with_resume_matches_a_longer_run(tmp_path):
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    train.main(["--episodes", "5", "--noise-switch", "2", "--out", a] + TINY)
+    train.main(["--episodes", "3", "--noise-switch", "2", "--out", b] + TINY)
+    assert train.main(["--resume", b, "--episodes", "5"]) == 0   # run-control flags apply
+    assert without_wall(read_log(b)) == without_wall(read_log(a))
+    assert json.load(open(os.path.join(b, "config.json")))["episodes"] == 3   # the recorded start

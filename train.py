@@ -54,6 +54,8 @@ IMPROVED = dict(PAPER, **{             # past the paper: see README "Departures"
 PRESETS = {"paper": PAPER, "improved": IMPROVED}
 EPISODES = 2000
 CHECKPOINT_EVERY = 100                 # episodes
+RUN_CONTROL = {"episodes": EPISODES, "max_minutes": 0.0, "checkpoint_every": CHECKPOINT_EVERY,
+               "report_every": 10}     # flags that a resumed run may change
 REPORT_SECONDS = 10.0                  # at least one progress line this often
 VALIDATION_SEEDS = range(50_000, 50_010)  # never the test seeds of evaluate.py
 LOG_FIELDS = ["episode", "steps", "return", "length", "crashed"]
@@ -111,16 +113,18 @@ def parse_args(argv=None):
         + preset_help("curriculum"))
     add("--eval-every", type=int, help="validate every N episodes and keep best.npz (0: never)"
         + preset_help("eval_every"))
-    add("--max-minutes", type=float, default=0.0, help="stop (and save) after this wall time")
+    add("--max-minutes", type=float, help="stop (and save) after this wall time (0: no limit)")
     add("--out", help="output folder (default runs/<reward>-seed<seed>)")
-    add("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, help="episodes between checkpoints")
-    add("--report-every", type=int, default=10, help="episodes between progress lines")
+    add("--checkpoint-every", type=int, help=f"episodes between checkpoints ({CHECKPOINT_EVERY})")
+    add("--report-every", type=int, help=f"episodes between progress lines ({RUN_CONTROL['report_every']})")
     add("--resume", nargs="?", const="", metavar="DIR", help="continue the run in DIR (or --out)")
     add("--force", action="store_true", help="overwrite an existing run in --out")
     args = p.parse_args(argv)
-    args.episodes_given = args.episodes is not None      # a resumed run may be extended
-    if args.episodes is None:
-        args.episodes = EPISODES
+    # how long and how loudly to run: given on the command line, these also apply to a resumed run
+    args.run_control = {k: getattr(args, k) for k in RUN_CONTROL if getattr(args, k) is not None}
+    for key, value in RUN_CONTROL.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     if args.reward not in PRESETS:
         fail(f"argument --reward: unknown reward {args.reward!r} (choose paper or improved)")
     for key, value in PRESETS[args.reward].items():   # the preset fills what was not given
@@ -466,15 +470,14 @@ def main(argv=None):
             fail(f"--resume {out}: no run there (no config.json)")
         with open(config_path) as f:
             cfg = json.load(f)
-        if args.episodes_given:
-            cfg["episodes"] = args.episodes
+        cfg.update(args.run_control)       # e.g. --episodes 20000 extends the run
         agent, env, st, rngs, in_episode = restore(cfg, os.path.join(out, "checkpoint.npz"))
         print(f"resuming {out} at episode {st['episode']}, step {st['total_steps']:,}")
     else:
         if os.path.exists(config_path) and not args.force:
             fail(f"{out} already holds a run: use --resume {out} to continue it or --force to overwrite")
         cfg = {k: v for k, v in vars(args).items()
-               if k not in ("resume", "force", "out", "episodes_given")}
+               if k not in ("resume", "force", "out", "run_control")}
         os.makedirs(out, exist_ok=True)
         env = make_env(cfg)
         agent = make_agent(cfg, env)
