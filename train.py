@@ -378,14 +378,14 @@ def mark_latest(out):
 # ---- the training loop
 def train(cfg, agent, env, st, rngs, in_episode, out):
     """Algorithm of III.B: act with noise, step, store, learn, until cfg["episodes"]."""
-    log_f, writer, rows = open_log(out, log_fields(env), st["episode"])
-    tlog = open(os.path.join(out, "train.log"), "a")
-    say = lambda line: (print(line, flush=True), tlog.write(line + "\n"), tlog.flush())
     stop = {"signal": None}
 
     def on_signal(signum, frame):   # finish the current step, then save and leave
         stop["signal"] = signum
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    log_f, writer, rows = open_log(out, log_fields(env), st["episode"])
+    tlog = open(os.path.join(out, "train.log"), "a")
+    say = lambda line: (print(line, flush=True), tlog.write(line + "\n"), tlog.flush())
     ckpt = os.path.join(out, "checkpoint.npz")
     t0, t0_steps, last_report = time.perf_counter(), st["total_steps"], time.perf_counter()
     wall0 = st["wall"] - time.perf_counter()
@@ -454,11 +454,11 @@ def train(cfg, agent, env, st, rngs, in_episode, out):
         print(f"train.py: error: training diverged: {e}", file=sys.stderr)
         return EXIT_DIVERGED
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
         log_f.close()
         tlog.close()
-        plot_training(out)
+        plot_training(out)       # still under our handlers: a late Ctrl-C cannot cut it short
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def main(argv=None):
@@ -500,4 +500,8 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:    # Ctrl-C before the training loop began: nothing learned yet
+        print("train.py: interrupted before training started; nothing to save", file=sys.stderr)
+        sys.exit(EXIT_SIGINT)
