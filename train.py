@@ -376,7 +376,7 @@ def mark_latest(out):
 
 
 # ---- the training loop
-def train(cfg, agent, env, st, rngs, in_episode, out):
+def train(cfg, agent, env, st, rngs, in_episode, out, banner):
     """Algorithm of III.B: act with noise, step, store, learn, until cfg["episodes"]."""
     stop = {"signal": None}
 
@@ -386,6 +386,7 @@ def train(cfg, agent, env, st, rngs, in_episode, out):
     log_f, writer, rows = open_log(out, log_fields(env), st["episode"])
     tlog = open(os.path.join(out, "train.log"), "a")
     say = lambda line: (print(line, flush=True), tlog.write(line + "\n"), tlog.flush())
+    say(banner)
     ckpt = os.path.join(out, "checkpoint.npz")
     t0, t0_steps, last_report = time.perf_counter(), st["total_steps"], time.perf_counter()
     wall0 = st["wall"] - time.perf_counter()
@@ -472,7 +473,8 @@ def main(argv=None):
             cfg = json.load(f)
         cfg.update(args.run_control)       # e.g. --episodes 20000 extends the run
         agent, env, st, rngs, in_episode = restore(cfg, os.path.join(out, "checkpoint.npz"))
-        print(f"resuming {out} at episode {st['episode']}, step {st['total_steps']:,}")
+        banner = (f"resuming {out} at episode {st['episode']}, step {st['total_steps']:,} "
+                  f"(to episode {cfg['episodes']})")
     else:
         if os.path.exists(config_path) and not args.force:
             fail(f"{out} already holds a run: use --resume {out} to continue it or --force to overwrite")
@@ -492,11 +494,10 @@ def main(argv=None):
         for name in ("checkpoint.npz", "best.npz", "train.log"):
             if os.path.exists(os.path.join(out, name)):
                 os.remove(os.path.join(out, name))
-        print(f"training {cfg['reward']} reward, seed {cfg['seed']}, {cfg['episodes']} episodes "
-              f"-> {out}")
+        banner = f"training {cfg['reward']} reward, seed {cfg['seed']}, {cfg['episodes']} episodes -> {out}"
     mark_latest(out)
     with np.errstate(over="ignore", invalid="ignore"):   # a diverging run is caught and reported
-        return train(cfg, agent, env, st, rngs, in_episode, out)
+        return train(cfg, agent, env, st, rngs, in_episode, out, banner)
 
 
 if __name__ == "__main__":
