@@ -291,10 +291,13 @@ def save_coverage_figure(out):
 
 def save_gif(make, env, seed, options, path, fps=25):
     """A GIF of one flight from the chase camera; needs an OpenGL context (MUJOCO_GL=egl)."""
+    import warnings
     import mujoco
     from PIL import Image
     try:
-        renderer = mujoco.Renderer(env.model, 240, 320)
+        with warnings.catch_warnings():   # glfw warns about the missing display before failing
+            warnings.simplefilter("ignore")
+            renderer = mujoco.Renderer(env.model, 240, 320)
     except Exception as e:   # no OpenGL here: say so in one line
         fail(f"--gif needs an OpenGL context (try MUJOCO_GL=egl or osmesa): {type(e).__name__}")
     controller, (obs, _) = make(seed), env.reset(seed=seed, options=options)

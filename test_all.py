@@ -1061,3 +1061,15 @@ def test_a_finished_run_extended_with_resume_matches_a_longer_run(tmp_path):
     assert train.main(["--resume", b, "--episodes", "5"]) == 0   # run-control flags apply
     assert without_wall(read_log(b)) == without_wall(read_log(a))
     assert json.load(open(os.path.join(b, "config.json")))["episodes"] == 3   # the recorded start
+
+
+def test_gif_without_opengl_says_so_in_one_line(tmp_path):
+    env_vars = {k: v for k, v in os.environ.items()
+                if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    env_vars["MUJOCO_GL"] = "glfw"          # needs a display, and there is none
+    p = subprocess.run([sys.executable, os.path.join(HERE, "evaluate.py"), "--controller", "pd",
+                        "--episodes", "1", "--max-steps", "20", "--no-figures",
+                        "--gif", str(tmp_path / "f.gif")], cwd=HERE, env=env_vars,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.strip().count("\n") == 0 and "OpenGL" in p.stderr
