@@ -21,7 +21,6 @@ COLLISION_PENALTY = 5000.0    # eq. (9); the paper used 10,000 for its first 8,0
 IMPROVED_COLLISION_PENALTY = 50.0  # eq. (9) rescaled for the improved reward (order-1 rewards)
 HOVER_COMMAND = 0.34          # V.B: all four rotors at 0.34 balance gravity (quad.xml)
 MAX_STEPS = 2000              # 20 s episodes, the authors' cap
-DT = 0.01                     # s, one control step (100 Hz, the authors' code)
 
 INIT_TRAIN = {"xy_std": 2.0, "z": (2.0, 4.0), "vel_std": 1.0, "angvel_std": 1.0}  # Table II
 INIT_TEST = {"xy_std": 0.5, "z": (2.0, 4.0), "vel_std": 0.5, "angvel_std": 0.5}   # Table III
@@ -170,9 +169,6 @@ class Box:
     def __init__(self, low, high):
         self.low, self.high = np.asarray(low, float), np.asarray(high, float)
         self.shape = self.low.shape
-
-    def sample(self, rng):
-        return rng.uniform(self.low, self.high)
 
 
 class QuadEnv:
