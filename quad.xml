@@ -51,7 +51,8 @@
     <geom name="wall_py" class="room" pos="0 4.55 3"    size="4.6 0.05 3.1"/>
     <geom name="wall_ny" class="room" pos="0 -4.55 3"   size="4.6 0.05 3.1"/>
 
-    <!-- The quadrotor: one rigid body with a free joint; every part is a geom of
+    <!-- The quadrotor (III.A): one rigid body with a free joint, so MuJoCo integrates
+         m v' = R F_b and J w' = -w x J w + tau_a; every part is a geom of
          this body, so contacts are only quadrotor-to-room and every rangefinder
          ignores the quadrotor itself. Masses: plate 0.07 + arms 4 x 0.005 +
          rotors 4 x 0.015 = 0.15 kg (the authors' model: about 0.15 kg). -->
