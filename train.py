@@ -21,6 +21,7 @@ import numpy as np
 
 import ddpg_numpy as dd
 import env as quadenv
+import evaluate
 
 # ---- the two presets: every default of every flag comes from here (or from the
 # constants of env.py and ddpg_numpy.py that these name)
@@ -220,8 +221,8 @@ def new_episode(env, cfg, st, rngs):
     options = start_options(cfg, st["episode"], rngs["start"])
     seed = cfg["seed"] if st["episode"] == 0 else None   # the env's stream is seeded once
     s, info = env.reset(seed=seed, options=options)
-    st.update(s=s, ep={"return": 0.0, "length": 0, "terms": {k: 0.0 for k in info["reward_terms"]},
-                       "losses": [0.0, 0.0, 0.0], "updates": 0})
+    st["ep"] = {"return": 0.0, "length": 0, "terms": {k: 0.0 for k in info["reward_terms"]},
+                "losses": [0.0, 0.0, 0.0], "updates": 0}
     return s
 
 
@@ -234,7 +235,7 @@ def save_checkpoint(agent, env, st, rngs, path, in_episode):
             "best": st["best"], "rngs": {k: g.bit_generator.state for k, g in rngs.items()},
             "in_episode": in_episode, "env_rng": env.np_random.bit_generator.state}
     if in_episode:
-        meta.update(env_state=env.get_state(), s=st["s"].tolist(), ep=st["ep"])
+        meta.update(env_state=env.get_state(), ep=st["ep"])   # env_state holds s as well
     agent.save(path, buffer=True, meta=meta)
 
 
@@ -258,15 +259,13 @@ def restore(cfg, path):
     env.reset(seed=0)
     env.np_random.bit_generator.state = m["env_rng"]
     if m["in_episode"]:
-        env.set_state(m["env_state"])
-        st.update(s=np.array(m["s"]), ep=m["ep"])
+        st.update(s=env.set_state(m["env_state"]), ep=m["ep"])   # s: the observation in flight
     return agent, env, st, rngs, m["in_episode"]
 
 
 # ---- validation during training (improved path): keep the best policy, not the last
 def validate(agent, cfg):
     """Deterministic policy on Table III starts of its own seeds -> (score, survived, tilt deg)."""
-    import evaluate
     env = make_env(cfg)
     results = [evaluate.run_episode(env, evaluate.agent_controller(agent), seed, {"init": "test"})
                for seed in VALIDATION_SEEDS]
@@ -390,7 +389,7 @@ def train(cfg, agent, env, st, rngs, in_episode, out, banner):
     ckpt = os.path.join(out, "checkpoint.npz")
     t0, t0_steps, last_report = time.perf_counter(), st["total_steps"], time.perf_counter()
     wall0 = st["wall"] - time.perf_counter()
-    s = st["s"] if in_episode else new_episode(env, cfg, st, rngs)
+    s = st.pop("s") if in_episode else new_episode(env, cfg, st, rngs)
     try:
         while st["episode"] < cfg["episodes"]:
             ep = st["ep"]
@@ -412,7 +411,6 @@ def train(cfg, agent, env, st, rngs, in_episode, out, banner):
                                     zip(ep["losses"], ("critic_loss", "actor_loss", "q_mean"))]
                     ep["updates"] += 1
             s = s2                                    # the easy-to-miss line
-            st["s"] = s
             st["total_steps"] += 1
             ep["return"] += r
             ep["length"] += 1
