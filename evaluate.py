@@ -49,10 +49,11 @@ PD = {"att_p": 0.6, "att_d": 0.08, "yaw_d": 0.05, "z_p": 0.12, "z_d": 0.15,
       "wall_p": 0.25, "vel_d": 0.8, "max_tilt": 0.3, "z_ref": 3.0}
 
 
-def pd_controller(dt, layout="a"):
+def pd_controller(dt):
     """Cascade PD from the observation only (the classical baseline of the related work):
     height from the down/up rangefinders, walls from the four plate-edge rangefinders,
-    attitude from R, rates from the gyro. Rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y."""
+    attitude from R, rates from the gyro. Rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y.
+    Both layouts begin with the same 6 rays, so it flies either."""
     g, k, memory = 9.81, PD, {}
 
     def act(obs):
@@ -161,7 +162,7 @@ def summarise(results):
             "near_start_share": mean("near_start_share")}
 
 
-def evaluate(controllers, scenario, episodes, max_steps=None):
+def evaluate(controllers, scenario, episodes):
     """controllers: {name: (controller factory(seed), env)} -> ({name: summary}, {name: results})."""
     base = TEST_SEEDS if scenario == "test" else WALL_SEEDS
     summaries, all_results = {}, {}
@@ -368,7 +369,7 @@ def find_checkpoint(args):
     fail("nothing to evaluate: train first with  python train.py --episodes 2000")
 
 
-def load_agent(path, layout=None):
+def load_agent(path):
     try:
         agent = dd.DDPG.load(path)
     except dd.CheckpointError as e:
@@ -432,7 +433,7 @@ def build_controllers(args):
         controllers["random"] = (lambda seed: random_controller(np.random.default_rng(seed)), paper_env())
     if "pd" in args.names:
         e = paper_env()
-        controllers["pd"] = (lambda seed: pd_controller(e.dt, layout), e)
+        controllers["pd"] = (lambda seed: pd_controller(e.dt), e)
     return controllers, out or os.path.join("runs", "eval")
 
 
