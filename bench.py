@@ -5,7 +5,7 @@ Medians over repeated timings after a warm-up, on the machine it runs on:
 2. QuadEnv.step() with random actions (resets included), and its ratio to (1);
 3. DDPG.learn() at batch 128 with the paper's sizes, float64 and float32, beside the
    floor of the same matrix products and tanh calls timed alone; DDPG.act();
-4. end-to-end training steps per second (the loop of train.py);
+4. end-to-end training steps per second (the loop of train.py, timed per part);
 5. the share of env, act, learn and the rest in (4).
 """
 import os
@@ -62,26 +62,22 @@ def env_step_us():
 
 
 def floor_calls(dt):
-    """The matrix products (shapes as learn() lays them out) and tanh calls of one update."""
+    """The matrix products and tanh calls of one learn(), batch-major as ddpg_numpy lays them
+    out (h.T and W.T are transposed views there too), each timed alone."""
     rng = np.random.default_rng(0)
     N = lambda r, c: rng.standard_normal((r, c)).astype(dt)
-    T = lambda r, c: rng.standard_normal((c, r)).astype(dt).T
-    fwd = lambda n_in, n_out: [(N(H, n_in + 1), N(n_in + 1, B)), (N(H, H + 1), N(H + 1, B)),
-                               (N(n_out, H + 1), N(H + 1, B))]
-    bwd = lambda n_in, n_out: [(N(n_out, B), T(B, H + 1)), (T(H, n_out), N(n_out, B)),
-                               (N(H, B), T(B, H + 1)), (T(H, H), N(H, B)), (N(H, B), T(B, n_in + 1))]
+    T = lambda r, c: N(c, r).T                                  # a transposed view (r, c)
+    fwd = lambda n_in, n_out: [(N(B, n_in), N(n_in, H)), (N(B, H), N(H, H)), (N(B, H), N(H, n_out))]
+    bwd = lambda n_in, n_out: [(T(H, B), N(B, n_out)), (N(B, n_out), T(n_out, H)),   # layer 3: dW, dh
+                               (T(H, B), N(B, H)), (N(B, H), T(H, H)),               # layer 2
+                               (T(n_in, B), N(B, H)), (N(B, H), T(H, n_in))]         # layer 1
     products = (fwd(S, A) + fwd(S + A, 1)                    # target y: mu_targ, Q_targ
                 + fwd(S + A, 1) + bwd(S + A, 1)              # critic step, eq. (3)
-                + fwd(S, A) + fwd(S + A, 1)                  # actor step forwards, eq. (4)
-                + [(T(H, 1), N(1, B)), (T(H, H), N(H, B)), (T(A, H), N(H, B))]   # dQ/da
-                + bwd(S, A))                                 # actor backward
-    calls = []
-    for a, b in products:
-        out = np.empty((a.shape[0], b.shape[1]), dt)
-        calls.append(lambda a=a, b=b, out=out: np.matmul(a, b, out=out))
-    x = N(H, B)
-    y = np.empty_like(x)
-    calls += [lambda: np.tanh(x, out=y)] * 10               # 2 per forward pass of 5 passes
+                + fwd(S, A) + fwd(S + A, 1) + bwd(S + A, 1)  # actor step, eq. (4): dQ/da ...
+                + bwd(S, A))                                 # ... into the actor
+    calls = [lambda a=a, b=b: a @ b for a, b in products]
+    x = N(B, H)
+    calls += [lambda: np.tanh(x)] * 10                      # 2 per forward pass of 5 passes
     return calls
 
 
@@ -100,8 +96,7 @@ def agent_us(dtype):
 
 def training_loop(steps, dtype="float32"):
     """train.py's inner loop on the paper preset, timed per part: (steps/s, shares)."""
-    cfg = dict(train.PAPER, reward="paper", layout="a", seed=0, episodes=10**9, hidden="64,64",
-               buffer_size=dd.BUFFER_SIZE, batch_size=dd.BATCH_SIZE, dtype=dtype, noise_switch=0)
+    cfg = dict(train.PAPER, reward="paper", dtype=dtype, noise_switch=0)
     env = train.make_env(cfg)
     agent, rng = train.make_agent(cfg, env), np.random.default_rng(0)
     s, _ = env.reset(seed=0)

@@ -20,14 +20,22 @@ GAMMA = 0.99            # gamma, eq. (3), Table I: discount
 TAU = 0.995             # tau, eq. (5), (6), Table I: weight on the OLD target (paper's convention)
 LAST_INIT = 0.003       # Keras DDPG example: actor's last weights ~ U(-0.003, 0.003)
 ADAM_BETA1, ADAM_BETA2, ADAM_EPS = 0.9, 0.999, 1e-7   # Keras Adam defaults
-FORMAT = "ddpg_numpy-1"  # checkpoint format marker
+FORMAT = "ddpg_numpy-2"     # checkpoint format marker
+OLD_FORMAT = "ddpg_numpy-1"  # still read: per layer [b | W] blocks of shape (n_out, 1 + n_in)
 
-# Output kinds. "clip" is the paper's actor (linear, clipped to [0, 1]), but a clipped output
-# has zero gradient once saturated, so a policy stuck at 0 or 1 never recovers; "sigmoid"
-# (to [0, 1]) and "tanh" (to [-1, 1]) are the smooth alternatives.
-OUT_KINDS = ("linear", "clip", "sigmoid", "tanh")
+# Shapes in comments: B batch, S obs_dim, A act_dim, H hidden width; arrays are batch-major.
 
-# Shapes in comments: B batch, S obs_dim, A act_dim, H hidden width.
+# Output kinds of the last layer, each forward beside its derivative (clip's z == y is 1 inside
+# [0, 1], 0 where clipped). "clip" is the paper's actor (linear, clipped to [0, 1]), but a
+# clipped output has zero gradient once saturated, so a policy stuck at 0 or 1 never recovers;
+# "sigmoid" (to [0, 1]) and "tanh" (to [-1, 1]) are the smooth alternatives.
+OUTPUTS = {  # kind: (y = f(z),                                dy/dz from z and y)
+    "linear":   (lambda z: z,                                  lambda z, y: 1.0),
+    "clip":     (lambda z: np.minimum(np.maximum(z, 0.0), 1.0), lambda z, y: z == y),
+    "sigmoid":  (lambda z: 1.0 / (1.0 + np.exp(-z)),           lambda z, y: y * (1.0 - y)),
+    "tanh":     (np.tanh,                                      lambda z, y: 1.0 - y * y),
+}
+OUT_KINDS = tuple(OUTPUTS)
 
 
 class CheckpointError(ValueError):
@@ -43,7 +51,20 @@ def glorot_uniform(rng, n_in, n_out, dtype):
 def soft_update(theta_targ, theta, tau):
     """theta_targ <- tau theta_targ + (1 - tau) theta, in place (tau weighs the old target)."""
     theta_targ *= tau
-    theta_targ += (1 - tau) * theta                                # eq. (5), (6)
+    theta_targ += (1 - tau) * theta                                  # eq. (5), (6)
+
+
+def from_old_layout(old, sizes):
+    """A network's flat vector in format ddpg_numpy-1 (per layer [b | W], (n_out, 1 + n_in),
+    row-major) -> this module's layout (per layer W (n_in, n_out) row-major, then b)."""
+    new, i = [], 0
+    for m, n in zip(sizes[:-1], sizes[1:]):
+        block = old[i:i + n * (1 + m)].reshape(n, 1 + m)
+        new += [block[:, 1:].T.ravel(), block[:, 0]]
+        i += n * (1 + m)
+    if i != old.size:
+        raise ValueError(f"{old.size} parameters, expected {i} for sizes {list(sizes)}")
+    return np.concatenate(new)
 
 
 def _columns(rows, S, A):
@@ -60,125 +81,88 @@ def _fill(dst, src, name):
 
 
 class MLP:
-    """Fully connected net with tanh hidden layers. Inside, activations are columns (n, B) and
-    layer l is one block [b | W] of shape (n_out, 1 + n_in) in the flat vector theta: a row of
-    ones on top of every layer input folds the bias into the product (CS231n's "bias trick").
-    params["W1"] (n_out, n_in) and params["b1"] (n_out,) are views into theta."""
+    """Fully connected net: tanh hidden layers, then an output kind. Layer l computes
+    z = h @ W_l + b_l for its input h (B, n_in), with W_l (n_in, n_out) and b_l (n_out,)."""
 
     def __init__(self, sizes, out="linear", seed=0, dtype=np.float64, last_init=None):
-        if out not in OUT_KINDS:
+        if out not in OUTPUTS:
             raise ValueError(f"out must be one of {OUT_KINDS}, got {out!r}")
         self.sizes, self.out, self.dtype = tuple(sizes), out, np.dtype(dtype)
+        self.L = len(self.sizes) - 1
+        # All parameters in one flat vector, params[...] views into it: Adam and the soft
+        # update then treat a whole network as one array, and a checkpoint stores one array.
         pairs = list(zip(self.sizes[:-1], self.sizes[1:]))
-        self.L = len(pairs)
-        self.theta = np.zeros(sum(n * (1 + m) for m, n in pairs), self.dtype)  # all parameters
-        self.dtheta = np.zeros_like(self.theta)                                # their gradients
-        self.params, self.grads, self.Wb, self.dWb, i = {}, {}, [], [], 0
+        self.theta = np.zeros(sum(m * n + n for m, n in pairs), self.dtype)
+        self.dtheta = np.zeros_like(self.theta)                       # dL/dtheta, same layout
+        self.params, self.grads, i = {}, {}, 0
         for l, (m, n) in enumerate(pairs, start=1):
-            Wb = self.theta[i:i + n * (1 + m)].reshape(n, 1 + m)     # [b | W]
-            dWb = self.dtheta[i:i + n * (1 + m)].reshape(n, 1 + m)
-            self.params[f"W{l}"], self.params[f"b{l}"] = Wb[:, 1:], Wb[:, 0]
-            self.grads[f"W{l}"], self.grads[f"b{l}"] = dWb[:, 1:], dWb[:, 0]
-            self.Wb.append(Wb)
-            self.dWb.append(dWb)
-            i += n * (1 + m)
-        self.WT = [Wb[:, 1:].T for Wb in self.Wb]                    # W.T views (n_in, n_out)
+            for key, shape in ((f"W{l}", (m, n)), (f"b{l}", (n,))):
+                size = math.prod(shape)
+                self.params[key] = self.theta[i:i + size].reshape(shape)
+                self.grads[key] = self.dtheta[i:i + size].reshape(shape)
+                i += size
+        # the same views as (W, b) pairs in layer order, for the loops of forward and backward
+        self.layers = [(self.params[f"W{l}"], self.params[f"b{l}"]) for l in range(1, self.L + 1)]
+        self.dlayers = [(self.grads[f"W{l}"], self.grads[f"b{l}"]) for l in range(1, self.L + 1)]
         # Keras DDPG example init: Glorot uniform weights, zero biases; the actor's last
-        # weights U(-last_init, last_init) so that its first outputs sit near zero.
+        # weights U(-last_init, last_init) so that its first outputs sit near zero. Drawn in
+        # Keras's (n_out, n_in) shape and stored transposed, so a seed gives the same net.
         rng = np.random.default_rng(seed)
         for l, (m, n) in enumerate(pairs, start=1):
-            self.params[f"W{l}"][...] = glorot_uniform(rng, m, n, self.dtype)
+            self.params[f"W{l}"][...] = glorot_uniform(rng, m, n, self.dtype).T
         if last_init is not None:
-            W = self.params[f"W{self.L}"]
-            W[...] = rng.uniform(-last_init, last_init, W.shape)
+            m, n = pairs[-1]
+            self.params[f"W{self.L}"][...] = rng.uniform(-last_init, last_init, (n, m)).T
 
-    def workspace(self, B, x=None):
-        """Arrays for forward/backward at batch size B (reused, so learn() hardly allocates).
-        x: an existing (1 + n_in, B) input slot to share, its row 0 all ones."""
-        n, dt = self.sizes[1:], self.dtype
-        h = [np.ones((1 + self.sizes[0], B), dt) if x is None else x]
-        h += [np.ones((1 + k, B), dt) for k in n[:-1]]                # row 0 stays 1: bias trick
-        return {"h": h,                                                # layer inputs (1 + n, B)
-                "o": [hk[1:] for hk in h[1:]] + [np.empty((n[-1], B), dt)],  # layer outputs
-                "y": np.empty((n[-1], B), dt),                         # after the output kind
-                "d": [np.empty((k, B), dt) for k in n],                # dz of each layer
-                "t": np.empty((max(n), B), dt), "dx": {}}              # scratch for tanh'; dx
+    # np.dot rather than @: the same products, but matmul costs more per call at these sizes
+    # and takes a slow path for the critic's (B, 1) @ (1, H) in backward. Hidden layers add
+    # b and take tanh in place: z itself is not kept, and a fresh (B, H) array costs time.
+    def forward(self, x):
+        """x (B, n_in) -> y (B, n_out), cache = (layer inputs, last pre-activation z, y)."""
+        hs = [x]
+        for W, b in self.layers[:-1]:
+            z = np.dot(hs[-1], W)                       # (B, H) = (B, n_in) @ (n_in, H)
+            z += b
+            hs.append(np.tanh(z, out=z))                # hidden units: tanh (Fig. 4, 5)
+        W, b = self.layers[-1]
+        z = np.dot(hs[-1], W) + b                       # (B, n_out) = (B, H) @ (H, n_out)
+        y = OUTPUTS[self.out][0](z)
+        return y, (hs, z, y)
 
-    def forward(self, x, ws=None):
-        """x (B, n_in) -> y (B, n_out), cache. x=None: ws["h"][0][1:] already holds x.T.
-        With ws from workspace(B) the cache lives in ws, valid until its next forward."""
-        ws = self.workspace(len(x)) if ws is None else ws
-        if x is not None:
-            ws["h"][0][1:] = x.T
-        h, o = ws["h"], ws["o"]
-        for l in range(self.L - 1):
-            z = np.matmul(self.Wb[l], h[l], out=o[l])      # (H, B) = (H, 1 + n) @ (1 + n, B)
-            np.tanh(z, out=z)                               # hidden units: tanh (Fig. 4, 5)
-        z = np.matmul(self.Wb[-1], h[-1], out=o[-1])        # (out, B) = (out, 1 + H) @ (1 + H, B)
-        y = ws["y"]
-        if self.out == "linear":
-            y = z
-        elif self.out == "clip":
-            np.minimum(np.maximum(z, 0.0, out=y), 1.0, out=y)
-        elif self.out == "sigmoid":
-            np.reciprocal(np.exp(np.negative(z, out=y), out=y) + 1.0, out=y)
-        else:
-            np.tanh(z, out=y)
-        return y.T, ws
-
-    def backward(self, dy, cache, param_grads=True, dx_from=0):
-        """dy (B, n_out) -> dx (B, n_in - dx_from), filling self.grads if param_grads.
-        dx_from=None skips dx; dx_from=S gives only columns S: (the critic's action part)."""
-        ws = cache
-        h, o, d, t = ws["h"], ws["o"], ws["d"], ws["t"]
-        # backprop through the output kind
-        dz, z, y = dy.T, o[-1], ws["y"]                              # (out, B)
-        if self.out == "clip":
-            dz = np.multiply(dz, z == y, out=d[-1])                  # zero where clipped
-        elif self.out == "sigmoid":
-            dz = np.multiply(dz, y * (1.0 - y), out=d[-1])
-        elif self.out == "tanh":
-            dz = np.multiply(dz, 1.0 - y * y, out=d[-1])
-        for l in range(self.L - 1, -1, -1):
-            if param_grads:
-                np.matmul(dz, h[l].T, out=self.dWb[l])      # [db | dW]: (n, B) @ (B, 1 + m)
-            if l == 0:
-                break
-            dh = np.matmul(self.WT[l], dz, out=d[l - 1])    # into h: (m, B) = (m, n) @ (n, B)
-            tanh_prime = np.multiply(o[l - 1], o[l - 1], out=t[:len(dh)])
-            np.subtract(1.0, tanh_prime, out=tanh_prime)             # 1 - h^2
-            dz = np.multiply(dh, tanh_prime, out=dh)                 # through tanh
-        if dx_from is None:
-            return None
-        dx = ws["dx"].get(dx_from)
-        if dx is None:
-            dx = ws["dx"][dx_from] = np.empty((self.sizes[0] - dx_from, dz.shape[1]), self.dtype)
-        return np.matmul(self.WT[0][dx_from:], dz, out=dx).T         # (B, n_in - dx_from)
+    def backward(self, dy, cache):
+        """dy = dL/dy (B, n_out) -> dL/dx (B, n_in); fills self.grads with dL/dW, dL/db."""
+        hs, z, y = cache
+        dz = dy * OUTPUTS[self.out][1](z, y)            # through the output kind
+        for l in reversed(range(self.L)):
+            h, (W, _), (dW, db) = hs[l], self.layers[l], self.dlayers[l]
+            np.dot(h.T, dz, out=dW)                     # into W: (n_in, B) @ (B, n_out)
+            dz.sum(axis=0, out=db)                      # into b: (n_out,)
+            dh = np.dot(dz, W.T)                        # into the layer input: (B, n_in)
+            if l > 0:
+                dz = dh * (1.0 - h * h)                 # through tanh: tanh' = 1 - tanh^2
+        return dh
 
 
 class Adam:
-    """Adam (Kingma & Ba) with Keras's defaults, updating params (a dict of arrays) in place.
-    Bias correction from t = 1, folded into the step size alpha as Keras does."""
+    """Adam (Kingma & Ba) with Keras's defaults, updating params (a dict of arrays) in place."""
 
     def __init__(self, params, lr, beta1=ADAM_BETA1, beta2=ADAM_BETA2, eps=ADAM_EPS):
         self.params, self.lr, self.beta1, self.beta2, self.eps = params, lr, beta1, beta2, eps
         self.m = {k: np.zeros_like(p) for k, p in params.items()}   # first moment
-        self.v = {k: np.zeros_like(p) for k, p in params.items()}   # second moment
-        self.tmp = {k: np.zeros_like(p) for k, p in params.items()}  # scratch: nothing allocated
+        self.v = {k: np.zeros_like(p) for k, p in params.items()}   # second raw moment
         self.t = 0
 
     def step(self, grads):
-        """One update of every params[k] from grads[k] (same keys and shapes):
-        m = b1 m + (1 - b1) g;  v = b2 v + (1 - b2) g^2;  p -= alpha m / (sqrt(v) + eps)."""
+        """One update of every params[k] from grads[k] (same keys and shapes)."""
         self.t += 1
-        b1, b2, eps = self.beta1, self.beta2, self.eps
-        alpha = self.lr * math.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)   # bias correction
+        b1, b2 = self.beta1, self.beta2
+        # the bias correction folded into the step size alpha_t: the form at the end of Kingma
+        # & Ba's Section 2 (eps in the role of their eps-hat), and what Keras does
+        alpha_t = self.lr * math.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
         for k, g in grads.items():
-            m, v, t = self.m[k], self.v[k], self.tmp[k]      # t: scratch, so nothing is allocated
-            m += np.multiply(1 - b1, np.subtract(g, m, out=t), out=t)                  # m
-            v += np.multiply(1 - b2, np.subtract(np.square(g, out=t), v, out=t), out=t)  # v
-            sqrt_v_eps = np.add(np.sqrt(v, out=t), eps, out=t)
-            self.params[k] -= np.multiply(alpha, np.divide(m, sqrt_v_eps, out=t), out=t)  # p
+            self.m[k] = b1 * self.m[k] + (1 - b1) * g
+            self.v[k] = b2 * self.v[k] + (1 - b2) * g * g
+            self.params[k] -= alpha_t * self.m[k] / (np.sqrt(self.v[k]) + self.eps)
 
 
 class ReplayBuffer:
@@ -234,7 +218,6 @@ class DDPG:
             self.a_off, self.a_gain = self.act_low + span / 2, span / 2
         else:
             self.a_off, self.a_gain = self.act_low.copy(), span
-        self._unit_box = bool(np.all(self.a_off == 0) and np.all(self.a_gain == 1))
         self.actor = MLP([S, *hidden, A], actor_out, (seed, 1), dt, last_init=LAST_INIT)  # Fig. 4
         self.critic = MLP([S + A, *hidden, 1], "linear", (seed, 2), dt)                  # Fig. 5
         # the critic approximates Q^mu(s, a) of eq. (2); Q(s, mu(s)) is then V^mu(s), eq. (1)
@@ -242,43 +225,22 @@ class DDPG:
         self.critic_targ = MLP([S + A, *hidden, 1], "linear", (seed, 2), dt)
         self.actor_targ.theta[...] = self.actor.theta      # targets start as exact copies
         self.critic_targ.theta[...] = self.critic.theta    # targets start as exact copies
-        # one flat vector per network: an Adam step is a dozen numpy calls, not a dozen per layer
         self.actor_opt = Adam({"theta": self.actor.theta}, actor_lr)
         self.critic_opt = Adam({"theta": self.critic.theta}, critic_lr)
-        self._actor_g, self._critic_g = {"theta": self.actor.dtheta}, {"theta": self.critic.dtheta}
         self.buffer = ReplayBuffer(buffer_size, S, A, dt)
         self.rng = np.random.default_rng(seed)             # minibatches (and act()'s default noise)
         self.steps = 0                                      # learn() updates done
         self.env_kwargs, self.meta = {}, {}                 # saved with the agent
-        self._ws = {}
-        self._ws1 = self.actor.workspace(1)                 # act()'s single observation
 
-    def _work(self, B):
-        """Work arrays for batch size B, made once per size. x = [1; s; a] is the critic's input
-        slot and its top 1 + S rows the actor's; x2 = [1; s2; mu_targ(s2)] likewise for targets."""
-        if B not in self._ws:
-            x, x2 = (np.ones((1 + self.obs_dim + self.act_dim, B), self.dtype) for _ in range(2))
-            top = 1 + self.obs_dim
-            self._ws[B] = {"x": x, "x2": x2, "actor": self.actor.workspace(B, x[:top]),
-                           "critic": self.critic.workspace(B, x),
-                           "actor_targ": self.actor_targ.workspace(B, x2[:top]),
-                           "critic_targ": self.critic_targ.workspace(B, x2),
-                           "dJ_dq": np.full((B, 1), -1.0 / B, self.dtype)}   # J = -mean Q, eq. (4)
-        return self._ws[B]
-
-    def _to_box(self, y, out):
-        """Actor output y (B, A) -> action a_off + a_gain y, written into out (A, B)."""
-        if self._unit_box:
-            out[...] = y.T                                           # box [0, 1]: a = y
-        else:
-            np.add(np.multiply(y.T, self.a_gain[:, None], out=out), self.a_off[:, None], out=out)
+    def to_box(self, y):
+        """Actor output y (B, A) or (A,) -> action a = a_off + a_gain y, same shape, in the box."""
+        return self.a_off + self.a_gain * y
 
     def act(self, obs, noise_mean=0.0, noise_std=0.0, rng=None):
         """obs (S,) -> action (A,): mu(s) plus Gaussian noise N(mean, std) (IV.B), clipped to
         the box. The noise comes from rng, else from the agent's own self.rng."""
-        np.divide(obs, self.obs_scale, out=self._ws1["h"][0][1:, 0])
-        y, _ = self.actor.forward(None, self._ws1)                   # (1, A)
-        a = y[0] if self._unit_box else self.a_off + self.a_gain * y[0]
+        s = (obs / self.obs_scale).astype(self.dtype)                # (S,)
+        a = self.to_box(self.actor.forward(s[None])[0][0])           # (A,)
         if noise_std > 0 or noise_mean != 0:
             noise = (self.rng if rng is None else rng).normal(noise_mean, noise_std, self.act_dim)
             a = a + noise.astype(self.dtype)
@@ -289,51 +251,47 @@ class DDPG:
         self.buffer.add(s / self.obs_scale, a, r, s2 / self.obs_scale, float(terminal))
 
     def target(self, r, s2, d):
-        """y (B, 1) = r + gamma (1 - d) Q_targ(s2, mu_targ(s2)) for r, d (B,), scaled s2 (B, S)."""
-        w, S = self._work(len(r)), self.obs_dim
-        w["x2"][1:1 + S] = s2.T
-        y2, _ = self.actor_targ.forward(None, w["actor_targ"])      # (B, A)
-        self._to_box(y2, out=w["x2"][1 + S:])
-        q2, _ = self.critic_targ.forward(None, w["critic_targ"])     # (B, 1)
-        # the done mask: no bootstrap after a terminal state
-        return r[:, None] + self.gamma * (1.0 - d[:, None]) * q2     # eq. (3)
+        """y = r + gamma (1 - d) Q_targ(s2, mu_targ(s2)) (B, 1), for r, d (B,), scaled s2 (B, S)."""
+        mu_targ = self.to_box(self.actor_targ.forward(s2)[0])        # mu_targ(s2) (B, A)
+        q_targ, _ = self.critic_targ.forward(np.concatenate([s2, mu_targ], axis=1))   # (B, 1)
+        # the done mask (1 - d): no bootstrap after a terminal state
+        return r[:, None] + self.gamma * (1.0 - d[:, None]) * q_targ                # eq. (3)
 
     def critic_grads(self, s, a, y):
-        """Loss eq. (3), mean (Q(s, a) - y)^2, for scaled s (B, S), a (B, A), fixed y (B, 1);
-        fills critic.grads. Returns (loss, mean Q)."""
-        w, S, B = self._work(len(s)), self.obs_dim, len(s)
-        w["x"][1:1 + S], w["x"][1 + S:] = s.T, a.T                  # x = [1; s; a]
-        q, cache = self.critic.forward(None, w["critic"])            # (B, 1)
-        err = q - y                                                  # (B, 1)
-        loss = float(np.dot(err[:, 0], err[:, 0])) / B               # eq. (3)
-        self.critic.backward(err * (2.0 / B), cache, dx_from=None)   # dL/dQ; no dx needed
-        return loss, float(np.add.reduce(q[:, 0])) / B
+        """Loss L = mean (Q(s, a) - y)^2 for scaled s (B, S), a (B, A), fixed y (B, 1); fills
+        critic.grads. Returns (L, mean Q)."""
+        B = len(s)
+        q, cache = self.critic.forward(np.concatenate([s, a], axis=1))   # Q(s, a) (B, 1)
+        err = q - y                                                       # (B, 1)
+        self.critic.backward(err * (2.0 / B), cache)                      # dL/dQ (B, 1)
+        return float((err * err).sum()) / B, float(q.sum()) / B           # eq. (3)
 
     def actor_grads(self, s):
-        """Objective eq. (4) as a loss, J = -mean Q(s, mu(s)), for scaled s (B, S); fills
-        actor.grads only (the critic's are left alone). Returns J."""
-        w, S, B = self._work(len(s)), self.obs_dim, len(s)
-        w["x"][1:1 + S] = s.T                                        # x = [1; s; mu(s)]
-        y, actor_cache = self.actor.forward(None, w["actor"])       # (B, A)
-        self._to_box(y, out=w["x"][1 + S:])
-        q, critic_cache = self.critic.forward(None, w["critic"])     # (B, 1)
-        # the hand-off: the critic's input gradient at its action columns (rows W1[:, S:] only)
-        dQ_da = self.critic.backward(w["dJ_dq"], critic_cache, param_grads=False, dx_from=S)
-        dy = dQ_da if self._unit_box else dQ_da * self.a_gain       # (B, A), through the box map
-        self.actor.backward(dy, actor_cache, dx_from=None)
-        return -float(np.add.reduce(q[:, 0])) / B                    # eq. (4)
+        """Loss J = -mean Q(s, mu(s)), eq. (4) to maximise, for scaled s (B, S); fills
+        actor.grads. Returns J."""
+        B = len(s)
+        y, actor_cache = self.actor.forward(s)                            # (B, A)
+        mu = self.to_box(y)                                               # mu(s) (B, A)
+        q, critic_cache = self.critic.forward(np.concatenate([s, mu], axis=1))   # (B, 1)
+        dJ_dq = np.full_like(q, -1.0 / B)                                 # (B, 1): J = -mean Q
+        # this backward also fills critic.grads; learn() has stepped the critic already and
+        # never applies them
+        dJ_dsa = self.critic.backward(dJ_dq, critic_cache)                # (B, S + A)
+        dJ_da = dJ_dsa[:, self.obs_dim:]                                  # the hand-off (B, A)
+        self.actor.backward(dJ_da * self.a_gain, actor_cache)             # through the box map
+        return -float(q.sum()) / B                                        # eq. (4)
 
     def learn(self):
-        """One update: critic step eq. (3), actor step eq. (4) through the updated critic,
-        soft targets eq. (5), (6). None until the buffer holds batch_size transitions."""
+        """One update of Algorithm 1 (Lillicrap et al.): critic step, actor step through the
+        updated critic, soft target updates. None until D holds batch_size transitions."""
         if len(self.buffer) < self.batch_size:
             return None
-        s, a, r, s2, d = self.buffer.sample(self.batch_size, self.rng)
-        y = self.target(r, s2, d)                                    # (B, 1), eq. (3)
-        critic_loss, q_mean = self.critic_grads(s, a, y)             # eq. (3)
-        self.critic_opt.step(self._critic_g)
-        actor_loss = self.actor_grads(s)                             # eq. (4)
-        self.actor_opt.step(self._actor_g)
+        s, a, r, s2, d = self.buffer.sample(self.batch_size, self.rng)   # a minibatch from D
+        y = self.target(r, s2, d)                                         # eq. (3)
+        critic_loss, q_mean = self.critic_grads(s, a, y)                  # eq. (3)
+        self.critic_opt.step({"theta": self.critic.dtheta})
+        actor_loss = self.actor_grads(s)                                  # eq. (4)
+        self.actor_opt.step({"theta": self.actor.dtheta})
         soft_update(self.critic_targ.theta, self.critic.theta, self.tau)  # eq. (5)
         soft_update(self.actor_targ.theta, self.actor.theta, self.tau)    # eq. (6)
         self.steps += 1
@@ -373,24 +331,33 @@ class DDPG:
 
     @classmethod
     def load(cls, path):
-        """An agent that acts and learns exactly as the saved one; CheckpointError if not."""
+        """An agent that acts and learns exactly as the saved one; CheckpointError if not.
+        Reads this FORMAT and OLD_FORMAT (whose flat vectors are converted)."""
         try:
             with np.load(path, allow_pickle=False) as npz:
                 z = {k: npz[k] for k in npz.files}
         except (OSError, EOFError, ValueError, KeyError, TypeError, AttributeError,
                 zipfile.BadZipFile) as e:
             raise CheckpointError(f"{path}: unreadable ({type(e).__name__}: {e})") from None
-        if str(z.get("format", "")) != FORMAT:
-            raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (no matching 'format' key)")
+        fmt = str(z.get("format", ""))
+        if fmt not in (FORMAT, OLD_FORMAT):
+            raise CheckpointError(f"{path}: not a {FORMAT} or {OLD_FORMAT} checkpoint "
+                                  "(no matching 'format' key)")
         try:
             config = json.loads(str(z["config"]))
             agent = cls(**config, obs_scale=z["obs_scale"])
+
+            def flat(key):
+                """The stored vector z[key] in this module's layout (Adam's m, v share theta's)."""
+                net = getattr(agent, key.split("_")[0])                  # actor or critic
+                return z[key] if fmt == FORMAT else from_old_layout(z[key], net.sizes)
+
             for name in ("actor", "critic", "actor_targ", "critic_targ"):
-                _fill(getattr(agent, name).theta, z[name], name)
+                _fill(getattr(agent, name).theta, flat(name), name)
             for name in ("actor_opt", "critic_opt"):
                 opt = getattr(agent, name)
-                _fill(opt.m["theta"], z[name + "_m"], name + "_m")
-                _fill(opt.v["theta"], z[name + "_v"], name + "_v")
+                _fill(opt.m["theta"], flat(name + "_m"), name + "_m")
+                _fill(opt.v["theta"], flat(name + "_v"), name + "_v")
                 opt.t = int(z[name + "_t"])
             agent.steps = int(z["steps"])
             agent.rng.bit_generator.state = json.loads(str(z["rng_state"]))

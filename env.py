@@ -48,7 +48,7 @@ IMPROVED_WEIGHTS = {
 }
 HOVER_AUTHORITY = 0.15         # action="hover": rotor = 0.34 + 0.15 u, u in [-1, 1]
 
-# Fixed input scaling used by the agent instead of the authors' BatchNorm (PAPER.md):
+# Fixed input scaling used by the agent instead of the authors' BatchNorm (README, Departures):
 # R is already in [-1, 1]; acceleration / 10 m/s^2; angular velocity / 10 rad/s;
 # ranges / 3 m (the same normalisation as eq. (8)).
 OBS_SCALE_BLOCKS = {"R": 1.0, "acc": 10.0, "gyro": 10.0, "ranges": RANGE_CUTOFF}
@@ -334,16 +334,19 @@ class QuadEnv:
         # the command around hover, for the improved reward and the prev_action memory
         u = (self.data.ctrl - HOVER_COMMAND) / HOVER_AUTHORITY if self._uses_u else self._u_prev
         collided = unstable = False
+        paper_reward = 0.0
         for _ in range(self.action_repeat):
             unstable = not self._advance()
             collided = unstable or self.data.ncon > 0 or not inside_room(self.data.qpos)
+            paper_reward += self._paper_reward(collided, unstable)   # eq. (10) per 0.01 s
             if collided:
                 break
         self.t += 1
         # a diverged state is never returned: keep the last good reading
         obs = self._last_obs if unstable else self._observation(u)
         info = self._info(obs, u, collided, unstable)
-        reward = sum(info["reward_terms"].values())  # eq. (10) = (7) + (8) + (9)
+        info["paper_reward"] = paper_reward
+        reward = sum(info["reward_terms"].values())  # eq. (10) = (7) + (8) + (9), or the improved terms
         terminated = collided
         truncated = self.t * self.action_repeat >= self.max_steps and not terminated
         return obs, reward, terminated, truncated, info
@@ -366,6 +369,16 @@ class QuadEnv:
         # or absurd velocities (MuJoCo's own warning threshold is 1e10)
         v = d.qvel
         return bool(v @ v < 1e12)  # False for NaN too
+
+    def _paper_reward(self, collided, unstable):
+        """eq. (10) of the state just reached, with the paper's penalty of 5000, whatever reward
+        this environment trains on: the common yardstick of every controller."""
+        if unstable:   # the physics holds NaN: score where it last was
+            R, ranges = self._last_obs[:9], self._last_obs[15:15 + self.n_ranges]
+        else:
+            R, ranges = self.data.xmat[self._body], readings_to_ranges(self.data.sensordata[self._ranges])
+        roll, pitch, _ = euler_zyx(R)
+        return sum(paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY).values())
 
     def _observation(self, u):
         """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A, SI units; then extras.

@@ -18,6 +18,7 @@ import numpy as np
 
 import ddpg_numpy as dd
 import env as quadenv
+import runs
 
 TEST_SEEDS = 1000              # test episode i uses seed 1000 + i (Table III starts)
 WALL_SEEDS = 2000              # wall scenario episode i uses seed 2000 + i
@@ -26,11 +27,6 @@ RANDOM_MEAN, RANDOM_STD = 0.5, 0.3     # V.B: the random controller's N(0.5, 0.3
 WALL_DISTANCE, WALL_SPEED = 1.5, 1.0   # wall scenario: start 1.5 m away, flying at it at 1 m/s
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained", "improved.npz")
 CONTROLLERS = ("agent", "random", "pd")
-
-
-def fail(msg):
-    print(f"evaluate.py: error: {msg}", file=sys.stderr)
-    sys.exit(2)
 
 
 # ---- controllers: obs (S,) -> action (4,); each comes with the environment it flies in
@@ -113,12 +109,11 @@ def run_episode(env, controller, seed, options, trace=False):
         a = controller(obs)
         obs, r, terminated, truncated, info = env.step(a)
         total += r
-        step_eq10 = paper_return_of_step(info, env)
-        paper_total += step_eq10
+        paper_total += info["paper_reward"]           # eq. (10), whatever the agent trained on
         for k in ("roll", "pitch", "yaw"):
             steps[k].append(info[k])
         steps["yaw_rate"].append(info["angvel"][2])
-        steps["reward"].append(step_eq10 / env.action_repeat)   # eq. (10) per 0.01 s, any agent
+        steps["reward"].append(info["paper_reward"])  # eq. (10) of this decision
         steps["rotors"].append(env.data.ctrl.copy())
         steps["pos"].append(info["pos"])
         steps["speed"].append(float(np.linalg.norm(info["vel"])))
@@ -140,13 +135,6 @@ def run_episode(env, controller, seed, options, trace=False):
     if trace:
         result["trace"] = {k: np.array(v) for k, v in steps.items()}
     return result
-
-
-def paper_return_of_step(info, env):
-    """eq. (10) for this step, whatever reward the agent trained on: (7) + (8) per 0.01 s."""
-    terms = quadenv.paper_reward_terms(info["roll"], info["pitch"], info["ranges"],
-                                       info["collided"], quadenv.COLLISION_PENALTY)
-    return (terms["orientation"] + terms["ranges"]) * env.action_repeat + terms["collision"]
 
 
 def summarise(results):
@@ -224,7 +212,7 @@ def save_figures(all_results, out, scenario, show=False):
             ax.plot(t, np.degrees(angle), label=name)
             ax.set_ylabel(f"{key} (deg)")
         axes[3].plot(t, tr["reward"], label=name)
-    axes[3].set(ylabel="eq. (10) reward (symlog)", xlabel="time (s)", yscale="symlog")
+    axes[3].set(ylabel="eq. (10) per decision (symlog)", xlabel="time (s)", yscale="symlog")
     axes[0].set_title("first test case (cf. Fig. 8)")
     axes[0].legend()
     fig.tight_layout()
@@ -300,7 +288,7 @@ def save_gif(make, env, seed, options, path, fps=25):
             warnings.simplefilter("ignore")
             renderer = mujoco.Renderer(env.model, 240, 320)
     except Exception as e:   # no OpenGL here: say so in one line
-        fail(f"--gif needs an OpenGL context (try MUJOCO_GL=egl or osmesa): {type(e).__name__}")
+        runs.fail(f"--gif needs an OpenGL context (try MUJOCO_GL=egl or osmesa): {type(e).__name__}")
     controller, (obs, _) = make(seed), env.reset(seed=seed, options=options)
     frames, every = [], max(1, round(1 / (fps * env.dt)))
     for k in range(10**9):
@@ -324,7 +312,7 @@ def play_in_viewer(make, env, scenario, name):
     """Fly episode after episode in MuJoCo's interactive viewer, in real time, rays shown."""
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
                                                  or os.environ.get("WAYLAND_DISPLAY")):
-        fail("--viewer needs a display, and none was found (DISPLAY is not set)")
+        runs.fail("--viewer needs a display, and none was found (DISPLAY is not set)")
     import time
     import mujoco
     import mujoco.viewer
@@ -362,35 +350,35 @@ def find_checkpoint(args):
         for name in ("best.npz", "checkpoint.npz"):
             if os.path.isfile(os.path.join(run, name)):
                 return os.path.join(run, name), run
-        fail(f"{run}: no best.npz or checkpoint.npz in it")
+        runs.fail(f"{run}: no best.npz or checkpoint.npz in it")
     if os.path.isfile(PRETRAINED):
         print(f"no run of your own yet: evaluating the shipped model {PRETRAINED}")
         return PRETRAINED, os.path.join("runs", "pretrained-eval")
-    fail("nothing to evaluate: train first with  python train.py --episodes 2000")
+    runs.fail("nothing to evaluate: train first with  python train.py --episodes 2000")
 
 
 def load_agent(path):
     try:
         agent = dd.DDPG.load(path)
     except dd.CheckpointError as e:
-        fail(str(e))
+        runs.fail(str(e))
     try:
         env = quadenv.QuadEnv(**agent.env_kwargs)
     except (TypeError, ValueError) as e:
-        fail(f"{path}: its environment settings do not build an environment ({e})")
+        runs.fail(f"{path}: its environment settings do not build an environment ({e})")
     if env.obs_dim != agent.obs_dim or env.act_dim != agent.act_dim:
-        fail(f"{path}: the agent expects {agent.obs_dim} inputs, its environment gives {env.obs_dim}")
+        runs.fail(f"{path}: the agent expects {agent.obs_dim} inputs, its environment gives {env.obs_dim}")
     return agent
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.error = fail
+    p.error = runs.fail
     add = p.add_argument
     add("--run", help="run folder (default: runs/latest, else the shipped model)")
     add("--checkpoint", help="a checkpoint file to evaluate instead of a run")
     add("--controller", default="agent,random", help=f"comma list of {', '.join(CONTROLLERS)}")
-    add("--scenario", default="test", help="test: Table III starts; wall: 1.5 m from a wall at 1 m/s")
+    add("--scenario", default="test", choices=EPISODES, help="test: Table III starts; wall: 1.5 m from a wall at 1 m/s")
     add("--episodes", type=int, help="episodes per controller (test 10, wall 50)")
     add("--max-steps", type=int, default=quadenv.MAX_STEPS, help="episode cap in 0.01 s steps (20 s)")
     add("--out", help="folder for the figures (default: the run's folder)")
@@ -404,13 +392,8 @@ def parse_args(argv=None):
     names = [c for c in args.controller.split(",") if c]
     bad = [c for c in names if c not in CONTROLLERS]
     if bad or not names:
-        fail(f"argument --controller: unknown {bad[0] if bad else ''!r} (choose from {', '.join(CONTROLLERS)})")
-    if args.scenario not in EPISODES:
-        fail(f"argument --scenario: unknown {args.scenario!r} (choose test or wall)")
-    if args.episodes is not None and args.episodes <= 0:
-        fail(f"argument --episodes: must be > 0, got {args.episodes}")
-    if args.max_steps <= 0:
-        fail(f"argument --max-steps: must be > 0, got {args.max_steps}")
+        runs.fail(f"argument --controller: unknown {bad[0] if bad else ''!r} (choose from {', '.join(CONTROLLERS)})")
+    runs.check({"episodes": args.episodes, "max_steps": args.max_steps})
     args.names = names
     args.episodes = args.episodes or EPISODES[args.scenario]
     return args
@@ -438,7 +421,13 @@ def build_controllers(args):
 
 
 def main(argv=None):
-    args = parse_args(argv)
+    try:
+        return evaluate_and_draw(parse_args(argv))
+    except runs.BadInput as e:
+        return runs.report_bad_input("evaluate.py", e)
+
+
+def evaluate_and_draw(args):
     controllers, out = build_controllers(args)
     if args.viewer:
         name, (make, env) = next(iter(controllers.items()))

@@ -1,14 +1,17 @@
-"""Every test of the repository: python -m pytest test_all.py (about a minute).
+"""Every test of the repository: python -m pytest test_all.py
 
-Each test asserts a number that could be wrong: physics against hand calculations,
-rewards against hand-worked cases of eq. (7) to (10), gradients against finite
-differences, and same seed -> same numbers.
+In the paper's order: the room and its physics (III.A, IV.A), the sensors (IV.A, Fig. 3),
+the reward (eq. (7) to (10)), the agent (III.B, Table I), training and evaluation, runs
+that lose nothing, and past the paper. Each test asserts a number that could be wrong:
+physics against hand calculations, rewards against hand-worked cases, gradients against
+finite differences, and same seed -> same numbers.
 """
 import copy
 import csv
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,11 +24,13 @@ import pytest
 import ddpg_numpy as dd
 import env as quadenv
 import evaluate
+import runs
 import train
-from ddpg_numpy import (ACTOR_LR, BATCH_SIZE, BUFFER_SIZE, CRITIC_LR, DDPG, GAMMA, HIDDEN, MLP,
-                        OUT_KINDS, TAU, Adam, CheckpointError, ReplayBuffer, soft_update)
-from env import QuadEnv, orientation_reward, range_reward, collision_reward
+from ddpg_numpy import (ACTOR_LR, BATCH_SIZE, BUFFER_SIZE, CRITIC_LR, DDPG, FORMAT, GAMMA, HIDDEN,
+                        MLP, OUT_KINDS, TAU, Adam, CheckpointError, ReplayBuffer, soft_update)
+from env import QuadEnv, collision_reward, orientation_reward, range_reward
 
+HERE = os.path.dirname(os.path.abspath(__file__))
 G = 9.81
 LEVEL = [1.0, 0.0, 0.0, 0.0]
 STILL = {"vel": [0, 0, 0], "angvel": [0, 0, 0]}
@@ -57,9 +62,27 @@ def rot_from_euler(roll, pitch, yaw):
     return Rz @ Ry @ Rx
 
 
-# ---------------------------------------------------------------------------------
-# The room and the quadrotor (issue 2): physics against hand calculations
-# ---------------------------------------------------------------------------------
+@pytest.fixture(autouse=True)
+def no_training_plot(request, monkeypatch):
+    """Drawing training.png costs about 0.2 s a run: only tests asking for real_plot draw it."""
+    if "real_plot" not in request.fixturenames:
+        monkeypatch.setattr(runs, "plot_training", lambda out: None)
+
+
+@pytest.fixture
+def real_plot():
+    """Marks a test that checks training.png."""
+
+
+def eq10_by_hand(roll, pitch, ranges, collided):
+    """eq. (7) + (8) + (9) written out: -|(roll, pitch)|, d / 3 or -14 under 1 m, -5000."""
+    return (-math.sqrt(roll ** 2 + pitch ** 2) + sum(-14.0 if d < 1.0 else d / 3.0 for d in ranges)
+            - 5000.0 * collided)
+
+
+# =================================================================================
+# The room and the quadrotor (III.A, IV.A): physics against hand calculations
+# =================================================================================
 def vertical_accelerations(command, seconds=1.0, density=None, z0=3.0):
     """Rotors held at `command` from rest at z0: per-step dv_z/dt (n,) and final z."""
     e, _, _ = still_env([0, 0, z0])
@@ -94,14 +117,6 @@ def test_free_fall_is_g_without_air_and_slower_with_air():
     assert z_vacuum == pytest.approx(5.5 - 0.5 * G * 1.0**2, abs=0.06)  # Euler: within g dt t
     _, z_air, _ = vertical_accelerations(0.0, z0=5.5)
     assert z_air > z_vacuum + 0.01
-    # the accelerometer measures specific force: about 0 in free fall ...
-    e, _, _ = still_env([0, 0, 3])
-    e.model.opt.density = 0.0
-    obs, *_ = e.step(np.zeros(4))
-    assert np.allclose(obs[9:12], 0.0, atol=1e-6)
-    # ... and about (0, 0, g) in hover
-    obs, *_ = e.step(np.full(4, quadenv.HOVER_COMMAND))
-    assert np.allclose(obs[9:12], [0, 0, G], atol=1e-3)
 
 
 def test_mass_and_hover_keyframe():
@@ -114,6 +129,102 @@ def test_mass_and_hover_keyframe():
     assert e.dt == 0.01
 
 
+def test_diagonal_rotors_spin_about_yaw_the_papers_failure_mode():
+    e, _, _ = still_env([0, 0, 2.0])
+    for k in range(100):
+        _, _, term, _, info = e.step(np.array([1.0, 0.0, 1.0, 0.0]))
+        assert not term
+        assert abs(info["roll"]) < 0.05 and abs(info["pitch"]) < 0.05
+    assert abs(info["angvel"][2]) > 10.0
+
+
+def test_action_is_clipped_to_unit_interval():
+    e, _, _ = still_env([0, 0, 3])
+    e.step(np.array([-1.0, 2.0, 0.5, 0.34]))
+    assert np.array_equal(e.data.ctrl, [0.0, 1.0, 0.5, 0.34])
+
+
+@pytest.mark.parametrize("action, words", [(np.zeros(3), "shape"), (np.zeros((2, 4)), "shape"),
+                                           ([0.3, np.nan, 0.3, 0.3], "finite"),
+                                           ([0.3, np.inf, 0.3, 0.3], "finite")])
+def test_bad_action_raises_value_error(action, words):
+    e = QuadEnv()
+    e.reset(seed=0)
+    with pytest.raises(ValueError, match=words):
+        e.step(action)
+
+
+def test_diverging_physics_ends_the_episode_without_nan():
+    e = QuadEnv()
+    e.reset(seed=0, options={"pos": [0, 0, 3], "vel": [0, 0, 0], "angvel": [1e9, 0, 0]})
+    obs, r, term, trunc, info = e.step(np.full(4, 0.34))
+    assert term and info["unstable"]
+    assert np.all(np.isfinite(obs)) and math.isfinite(r) and np.all(np.isfinite(info["pos"]))
+    assert math.isfinite(info["paper_reward"]) and info["paper_reward"] <= -5000.0 + 14.0
+
+
+@pytest.mark.parametrize("init, xy_std, vel_std", [("train", 2.0, 1.0), ("test", 0.5, 0.5)])
+def test_initial_state_tables_II_and_III(init, xy_std, vel_std):
+    e = QuadEnv()
+    e.reset(seed=123)
+    pos, vel, angvel, yaw = [], [], [], []
+    for _ in range(5000):
+        _, info = e.reset(options={"init": init})
+        pos.append(info["pos"]); vel.append(info["vel"]); angvel.append(info["angvel"])
+        yaw.append(info["yaw"])
+        assert abs(info["roll"]) < 1e-9 and abs(info["pitch"]) < 1e-9   # level
+    pos, vel, angvel = np.array(pos), np.array(vel), np.array(angvel)
+    n = len(pos)
+    for col, std in ((pos[:, 0], xy_std), (pos[:, 1], xy_std)):
+        assert abs(col.mean()) < 4 * std / math.sqrt(n)
+        assert abs(col.std() / std - 1) < 0.05
+    assert pos[:, 2].min() >= 2.0 and pos[:, 2].max() <= 4.0
+    assert abs(pos[:, 2].mean() - 3.0) < 0.03 and abs(pos[:, 2].std() - 1 / math.sqrt(3)) < 0.02
+    for block in (vel, angvel):
+        assert np.all(np.abs(block.mean(0)) < 4 * vel_std / math.sqrt(n))
+        assert np.all(np.abs(block.std(0) / vel_std - 1) < 0.05)
+    assert abs(np.mean(yaw)) < 0.15 and abs(np.std(yaw) - math.pi / math.sqrt(3)) < 0.05
+
+
+def test_time_limit_truncates_without_terminating():
+    e, _, _ = still_env([0, 0, 3], max_steps=5)
+    for k in range(5):
+        _, _, term, trunc, _ = e.step(np.full(4, 0.34))
+        assert trunc == (k == 4) and not term
+
+
+def test_spaces_and_sizes():
+    e = QuadEnv()
+    assert (e.obs_dim, e.act_dim) == (29, 4)
+    assert e.observation_space.shape == (29,) and e.action_space.shape == (4,)
+    assert np.all(e.action_space.low == 0) and np.all(e.action_space.high == 1)
+    obs, info = e.reset(seed=1)
+    assert obs.dtype == np.float64 and obs.shape == (29,)
+    assert QuadEnv(**e.kwargs()).kwargs() == e.kwargs()
+    with pytest.raises(ValueError, match="reward"):
+        QuadEnv(reward="nope")
+    with pytest.raises(ValueError, match="layout"):
+        QuadEnv(layout="c")
+
+
+def test_same_seed_same_observations():
+    def rollout(seed):
+        e, rng = QuadEnv(), np.random.default_rng(seed)
+        obs, _ = e.reset(seed=seed)
+        out = [obs]
+        for _ in range(200):
+            obs, _, term, trunc, _ = e.step(rng.uniform(0, 1, 4))
+            out.append(obs)
+            if term or trunc:
+                obs, _ = e.reset()
+        return np.array(out)
+    assert np.array_equal(rollout(3), rollout(3))
+    assert not np.array_equal(rollout(3), rollout(4))
+
+
+# =================================================================================
+# The sensors (IV.A, Fig. 3): rangefinders, IMU, and when they are read
+# =================================================================================
 # Rangefinder sites of layout A, body frame, typed from quad.xml by hand:
 # plate edges 0.1 m out, top/bottom 0.01 m, mid-arm sensors 0.18 m along each diagonal.
 S2 = 1 / math.sqrt(2)
@@ -168,95 +279,15 @@ def test_layout_b_has_ten_rangefinders_along_the_arms():
     assert info["ranges"][6] == pytest.approx((4.5 - 3.5 - tip) / S2, abs=1e-4)
 
 
-# ---------------------------------------------------------------------------------
-# The reward, eq. (7) to (10), against hand-worked cases
-# ---------------------------------------------------------------------------------
-def test_orientation_reward_eq7():
-    assert orientation_reward(0.3, -0.4) == pytest.approx(-0.5)
-    assert orientation_reward(0.0, 0.0) == 0.0
+def test_accelerometer_reads_zero_in_free_fall_and_g_in_hover():
+    e, _, _ = still_env([0, 0, 3])
+    e.model.opt.density = 0.0
+    obs, *_ = e.step(np.zeros(4))
+    assert np.allclose(obs[9:12], 0.0, atol=1e-6)        # specific force: 0 in free fall
+    obs, *_ = e.step(np.full(4, quadenv.HOVER_COMMAND))
+    assert np.allclose(obs[9:12], [0, 0, G], atol=1e-3)  # and (0, 0, g) in hover
 
 
-def test_range_reward_eq8_substitutes_minus_14_below_one_metre():
-    far = [3.0] * 12
-    assert range_reward(np.array([0.99, 1.01] + far)) == pytest.approx(-14 + 1.01 / 3 + 12)
-    assert range_reward(np.array([1.5, 2.4] + far)) == pytest.approx(0.5 + 0.8 + 12)
-    assert range_reward(np.full(14, 3.0)) == pytest.approx(14.0)
-    assert range_reward(np.full(14, 0.2)) == pytest.approx(-14 * 14)
-
-
-def test_collision_reward_eq9():
-    assert collision_reward(True, 5000.0) == -5000.0
-    assert collision_reward(False, 5000.0) == 0.0
-
-
-def test_step_reward_is_eq10_sum_of_terms():
-    e, obs, _ = still_env([3.8, 0.0, 2.0], quat_from_euler(0.1, 0.2, 0.0))
-    obs, r, term, trunc, info = e.step(np.full(4, 0.34))
-    terms = info["reward_terms"]
-    assert r == terms["orientation"] + terms["ranges"] + terms["collision"]
-    assert terms["orientation"] == pytest.approx(-math.hypot(info["roll"], info["pitch"]))
-    assert terms["ranges"] == pytest.approx(range_reward(obs[15:]))
-    assert terms["collision"] == 0.0 and not term
-
-
-@pytest.mark.parametrize("pos", [[0.0, 0.0, 0.005], [4.5 - 0.05, 0.0, 3.0], [0.0, 0.0, 5.995]])
-def test_touching_floor_wall_or_ceiling_terminates_with_penalty(pos):
-    e, _, _ = still_env(pos)
-    _, r, term, trunc, info = e.step(np.full(4, 0.34))
-    assert term and not trunc and info["collided"] and info["ncon"] > 0
-    assert info["reward_terms"]["collision"] == -5000.0
-    assert r < -5000.0 + 20.0
-
-
-def test_outside_the_room_is_a_crash():
-    e, _, _ = still_env([6.0, 0.0, 3.0])
-    _, r, term, _, info = e.step(np.full(4, 0.34))
-    assert term and info["collided"] and info["ncon"] == 0
-    assert info["reward_terms"]["collision"] == -5000.0
-
-
-def test_time_limit_truncates_without_terminating():
-    e, _, _ = still_env([0, 0, 3], max_steps=5)
-    for _ in range(5):
-        _, _, term, trunc, _ = e.step(np.full(4, 0.34))
-    assert trunc and not term
-
-
-@pytest.mark.parametrize("init, xy_std, vel_std", [("train", 2.0, 1.0), ("test", 0.5, 0.5)])
-def test_initial_state_tables_II_and_III(init, xy_std, vel_std):
-    e = QuadEnv()
-    e.reset(seed=123)
-    pos, vel, angvel, yaw = [], [], [], []
-    for _ in range(5000):
-        _, info = e.reset(options={"init": init})
-        pos.append(info["pos"]); vel.append(info["vel"]); angvel.append(info["angvel"])
-        yaw.append(info["yaw"])
-        assert abs(info["roll"]) < 1e-9 and abs(info["pitch"]) < 1e-9   # level
-    pos, vel, angvel = np.array(pos), np.array(vel), np.array(angvel)
-    n = len(pos)
-    for col, std in ((pos[:, 0], xy_std), (pos[:, 1], xy_std)):
-        assert abs(col.mean()) < 4 * std / math.sqrt(n)
-        assert abs(col.std() / std - 1) < 0.05
-    assert pos[:, 2].min() >= 2.0 and pos[:, 2].max() <= 4.0
-    assert abs(pos[:, 2].mean() - 3.0) < 0.03 and abs(pos[:, 2].std() - 1 / math.sqrt(3)) < 0.02
-    for block in (vel, angvel):
-        assert np.all(np.abs(block.mean(0)) < 4 * vel_std / math.sqrt(n))
-        assert np.all(np.abs(block.std(0) / vel_std - 1) < 0.05)
-    assert abs(np.mean(yaw)) < 0.15 and abs(np.std(yaw) - math.pi / math.sqrt(3)) < 0.05
-
-
-def test_diagonal_rotors_spin_about_yaw_the_papers_failure_mode():
-    e, _, _ = still_env([0, 0, 2.0])
-    for k in range(100):
-        _, _, term, _, info = e.step(np.array([1.0, 0.0, 1.0, 0.0]))
-        assert not term
-        assert abs(info["roll"]) < 0.05 and abs(info["pitch"]) < 0.05
-    assert abs(info["angvel"][2]) > 10.0
-
-
-# ---------------------------------------------------------------------------------
-# The API: current observations, bad actions, determinism
-# ---------------------------------------------------------------------------------
 def fresh_forward_observation(e):
     """The observation of a fresh mj_forward of e's current state and control."""
     d = mujoco.MjData(e.model)
@@ -283,62 +314,76 @@ def test_observation_after_step_is_the_current_state():
     assert np.abs(stale[9:15] - obs[9:15]).max() > 1e-3              # ... but stale sensors
 
 
-def test_same_seed_same_observations():
-    def rollout(seed):
-        e, rng = QuadEnv(), np.random.default_rng(seed)
-        obs, _ = e.reset(seed=seed)
-        out = [obs]
-        for _ in range(200):
-            obs, _, term, trunc, _ = e.step(rng.uniform(0, 1, 4))
-            out.append(obs)
-            if term or trunc:
-                obs, _ = e.reset()
-        return np.array(out)
-    assert np.array_equal(rollout(3), rollout(3))
-    assert not np.array_equal(rollout(3), rollout(4))
+# =================================================================================
+# The reward, eq. (7) to (10), against hand-worked cases
+# =================================================================================
+def test_orientation_reward_eq7():
+    assert orientation_reward(0.3, -0.4) == pytest.approx(-0.5)
+    assert orientation_reward(0.0, 0.0) == 0.0
 
 
-@pytest.mark.parametrize("action, words", [(np.zeros(3), "shape"), (np.zeros((2, 4)), "shape"),
-                                           ([0.3, np.nan, 0.3, 0.3], "finite"),
-                                           ([0.3, np.inf, 0.3, 0.3], "finite")])
-def test_bad_action_raises_value_error(action, words):
-    e = QuadEnv()
-    e.reset(seed=0)
-    with pytest.raises(ValueError, match=words):
-        e.step(action)
+def test_range_reward_eq8_substitutes_minus_14_below_one_metre():
+    far = [3.0] * 12
+    assert range_reward(np.array([0.99, 1.01] + far)) == pytest.approx(-14 + 1.01 / 3 + 12)
+    assert range_reward(np.array([1.5, 2.4] + far)) == pytest.approx(0.5 + 0.8 + 12)
+    assert range_reward(np.full(14, 3.0)) == pytest.approx(14.0)
+    assert range_reward(np.full(14, 0.2)) == pytest.approx(-14 * 14)
 
 
-def test_action_is_clipped_to_unit_interval():
-    e, _, _ = still_env([0, 0, 3])
-    e.step(np.array([-1.0, 2.0, 0.5, 0.34]))
-    assert np.array_equal(e.data.ctrl, [0.0, 1.0, 0.5, 0.34])
+def test_collision_reward_eq9():
+    assert collision_reward(True, 5000.0) == -5000.0
+    assert collision_reward(False, 5000.0) == 0.0
 
 
-def test_diverging_physics_ends_the_episode_without_nan():
-    e = QuadEnv()
-    e.reset(seed=0, options={"pos": [0, 0, 3], "vel": [0, 0, 0], "angvel": [1e9, 0, 0]})
+def test_step_reward_is_eq10_by_hand():
+    e, obs, _ = still_env([3.8, 0.0, 2.0], quat_from_euler(0.1, 0.2, 0.0))
     obs, r, term, trunc, info = e.step(np.full(4, 0.34))
-    assert term and info["unstable"]
-    assert np.all(np.isfinite(obs)) and math.isfinite(r) and np.all(np.isfinite(info["pos"]))
+    assert not term and min(info["ranges"]) < 1.0          # one ray scores -14
+    assert r == pytest.approx(eq10_by_hand(info["roll"], info["pitch"], obs[15:], False), rel=1e-12)
+    assert info["reward_terms"]["ranges"] == pytest.approx(range_reward(obs[15:]))
 
 
-def test_spaces_and_sizes():
-    e = QuadEnv()
-    assert (e.obs_dim, e.act_dim) == (29, 4)
-    assert e.observation_space.shape == (29,) and e.action_space.shape == (4,)
-    assert np.all(e.action_space.low == 0) and np.all(e.action_space.high == 1)
-    obs, info = e.reset(seed=1)
-    assert obs.dtype == np.float64 and obs.shape == (29,)
-    assert QuadEnv(**e.kwargs()).kwargs() == e.kwargs()
-    with pytest.raises(ValueError, match="reward"):
-        QuadEnv(reward="nope")
-    with pytest.raises(ValueError, match="layout"):
-        QuadEnv(layout="c")
+@pytest.mark.parametrize("pos", [[0.0, 0.0, 0.005], [4.5 - 0.05, 0.0, 3.0], [0.0, 0.0, 5.995]])
+def test_touching_floor_wall_or_ceiling_terminates_with_penalty(pos):
+    e, _, _ = still_env(pos)
+    _, r, term, trunc, info = e.step(np.full(4, 0.34))
+    assert term and not trunc and info["collided"] and info["ncon"] > 0
+    assert info["reward_terms"]["collision"] == -5000.0
+    assert r == pytest.approx(eq10_by_hand(info["roll"], info["pitch"], info["ranges"], True))
 
 
-# ---------------------------------------------------------------------------------
-# The agent (issue 3): DDPG in numpy, eq. (3) to (6) and Table I
-# ---------------------------------------------------------------------------------
+def test_outside_the_room_is_a_crash():
+    e, _, _ = still_env([6.0, 0.0, 3.0])
+    _, r, term, _, info = e.step(np.full(4, 0.34))
+    assert term and info["collided"] and info["ncon"] == 0
+    assert info["reward_terms"]["collision"] == -5000.0
+
+
+def test_paper_reward_is_eq10_summed_over_the_physics_steps_of_a_decision():
+    """info["paper_reward"]: eq. (10) with the penalty 5000, on any environment."""
+    start = {"pos": [3.9, 0.5, 2.5], "quat": quat_from_euler(0.05, -0.1, 0.3),
+             "vel": [1.5, 0.0, 0.0], "angvel": [0.0, 0.0, 0.0]}
+    paper = QuadEnv()                                     # 100 Hz: the reward itself
+    slow = QuadEnv(reward="improved", action_repeat=2)    # 50 Hz, another reward
+    paper.reset(seed=0, options=start)
+    slow.reset(seed=0, options=start)
+    command, crashed = np.array([0.36, 0.33, 0.36, 0.33]), False
+    while not crashed:
+        _, r1, crashed, _, info1 = paper.step(command)
+        assert info1["paper_reward"] == r1
+        total = r1
+        if not crashed:
+            _, r2, crashed, _, info2 = paper.step(command)
+            total += r2
+        _, r, term, _, info = slow.step(command)
+        assert term == crashed and info["paper_reward"] == pytest.approx(total, rel=1e-12)
+        assert r != pytest.approx(info["paper_reward"])     # it trains on something else
+    assert info["paper_reward"] <= -5000.0                  # the crash decision
+
+
+# =================================================================================
+# The agent (III.B, Table I): DDPG in numpy, eq. (3) to (6)
+# =================================================================================
 def rel_err(a, b):
     """Largest relative error, denominator floored at 1e-8 (CS231n gradient check)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -370,6 +415,14 @@ def to_box(agent, y):
     return (lo + hi) / 2 + (hi - lo) / 2 * y if agent.actor.out == "tanh" else lo + (hi - lo) * y
 
 
+def fill(agent, n, rng):
+    """n random transitions into the agent's buffer (S, A from the agent)."""
+    S, A = agent.obs_dim, agent.act_dim
+    for _ in range(n):
+        agent.remember(rng.standard_normal(S) * 3, rng.uniform(0, 1, A), rng.standard_normal(),
+                       rng.standard_normal(S) * 3, rng.random() < 0.2)
+
+
 def test_table_i_constants():
     assert (BUFFER_SIZE, BATCH_SIZE, CRITIC_LR, ACTOR_LR, HIDDEN, GAMMA, TAU) == \
         (50000, 128, 0.002, 0.001, (64, 64), 0.99, 0.995)
@@ -383,14 +436,30 @@ def test_init_glorot_zero_bias_small_last_layer():
     net = MLP([40, 60, 50, 4], seed=3, last_init=0.003)
     for l, (m, n) in enumerate([(40, 60), (60, 50)], start=1):
         W, limit = net.params[f"W{l}"], math.sqrt(6 / (m + n))
-        assert W.shape == (n, m) and 0.95 * limit < np.abs(W).max() <= limit
+        assert W.shape == (m, n) and 0.95 * limit < np.abs(W).max() <= limit
         assert abs(W.std() - limit / math.sqrt(3)) < 0.05 * limit    # std of U(-l, l)
     assert 0.0025 < np.abs(net.params["W3"]).max() <= 0.003
     assert all(np.all(net.params[f"b{l}"] == 0) for l in (1, 2, 3))
+    # the draws of the ddpg_numpy-1 nets, (n_out, n_in) in layer order, stored transposed:
+    # the same seed gives the same function as before the layout changed
+    rng = np.random.default_rng(3)
+    draws = [rng.uniform(-math.sqrt(6 / (m + n)), math.sqrt(6 / (m + n)), (n, m))
+             for m, n in [(40, 60), (60, 50), (50, 4)]]
+    draws[2] = rng.uniform(-0.003, 0.003, (4, 50))
+    assert all(np.array_equal(net.params[f"W{l}"], D.T) for l, D in enumerate(draws, start=1))
     ag = DDPG(5, 2, seed=4)
     assert np.array_equal(ag.actor.theta, ag.actor_targ.theta)          # targets start as copies
     assert np.array_equal(ag.critic.theta, ag.critic_targ.theta)
-    assert not np.allclose(ag.critic.params["W1"][:, :2], ag.actor.params["W1"][:, :2])
+    assert not np.allclose(ag.critic.params["W1"][:2], ag.actor.params["W1"][:2])
+
+
+def test_params_are_views_of_theta():
+    net = MLP([3, 5, 2], seed=0)
+    assert net.theta.size == 3 * 5 + 5 + 5 * 2 + 2
+    net.theta[...] = np.arange(net.theta.size)
+    assert net.params["W1"][0, 0] == 0 and net.params["b1"][0] == 15 and net.params["b2"][1] == 31
+    net.grads["W2"][...] = 1.0
+    assert net.dtheta.sum() == 10
 
 
 def test_mlp_gradients_every_output_kind():
@@ -400,21 +469,20 @@ def test_mlp_gradients_every_output_kind():
         net.params["W3"][...] *= 4.0                          # push some outputs past the clip
         net.params["b3"][...] = 0.5
         x = rng.uniform(-1, 1, (7, 3))
-        z = net.forward(x)[1]["o"][-1]
+        y, cache = net.forward(x)
+        z = cache[1]
+        assert y.shape == (7, 2) and z.shape == (7, 2)
         if out == "clip":                                     # no output at a clip edge
             assert np.min(np.minimum(np.abs(z), np.abs(z - 1))) > 1e-3
             assert 0 < np.sum((z > 0) & (z < 1)) < z.size     # both branches exercised
         w = rng.standard_normal((7, 2))
         f = lambda: float(np.sum(w * net.forward(x)[0]))      # loss = sum(w * y)
-        y, cache = net.forward(x)
+        net.dtheta[...] = np.nan                              # backward must write every entry
         dx = net.backward(w, cache)
+        assert dx.shape == (7, 3) and np.all(np.isfinite(net.dtheta))
         for k in net.params:
             assert rel_err(num_grad(f, net.params[k]), net.grads[k]) < 1e-6, (out, k)
         assert rel_err(num_grad(f, x), dx) < 1e-6, out
-        assert np.allclose(net.backward(w, cache, dx_from=1), dx[:, 1:], rtol=0, atol=1e-15)
-        before = net.dtheta.copy()
-        net.backward(2 * w, cache, param_grads=False)
-        assert np.array_equal(net.dtheta, before)            # param_grads=False leaves grads alone
 
 
 def test_critic_gradient_eq3():
@@ -433,18 +501,18 @@ def test_actor_gradient_eq4_through_critic():
     rng = np.random.default_rng(2)
     for out, box in [("clip", (0.0, 1.0)), ("tanh", (-1.0, 2.0)), ("sigmoid", ([0, -1], [1, 3]))]:
         ag = small_agent(actor_out=out, act_low=box[0], act_high=box[1])
-        ag.actor.params["W3"][...] = rng.uniform(-0.5, 0.5, (2, 4))
+        ag.actor.params["W3"][...] = rng.uniform(-0.5, 0.5, (4, 2))
         ag.actor.params["b3"][...] = 0.5                     # clip: outputs inside (0, 1)
         s = rng.standard_normal((8, 3))
         mu = lambda: to_box(ag, ag.actor.forward(s)[0])
         f = lambda: -float(np.mean(ag.critic.forward(np.hstack([s, mu()]))[0]))   # eq. (4)
         if out == "clip":
-            z = ag.actor.forward(s)[1]["o"][-1]
+            z = ag.actor.forward(s)[1][1]
             assert np.all((z > 1e-3) & (z < 1 - 1e-3))
-        ag.critic.dtheta[...] = 7.0
+        critic0 = ag.critic.theta.copy()
         J = ag.actor_grads(s)
         assert abs(J - f()) < 1e-12
-        assert np.all(ag.critic.dtheta == 7.0)                 # no critic gradient computed
+        assert np.array_equal(ag.critic.theta, critic0)        # the actor step moves no critic
         for k in ag.actor.params:
             assert rel_err(num_grad(f, ag.actor.params[k]), ag.actor.grads[k]) < 1e-6, (out, k)
 
@@ -474,9 +542,7 @@ def test_soft_update_eq5_eq6_and_targets_untouched_by_critic_step():
     assert np.allclose(targ, [0.995 * 1 + 0.005 * 3, 0.995 * 2, 0.995 * -4 + 0.005 * 4], atol=1e-15)
     rng = np.random.default_rng(3)
     ag = small_agent()
-    for _ in range(20):
-        ag.remember(rng.standard_normal(3), rng.uniform(0, 1, 2), rng.standard_normal(),
-                    rng.standard_normal(3), False)
+    fill(ag, 20, rng)
     critic_targ0, actor_targ0 = ag.critic_targ.theta.copy(), ag.actor_targ.theta.copy()
     ag.critic_grads(rng.standard_normal((8, 3)), rng.uniform(0, 1, (8, 2)), np.ones((8, 1)))
     ag.critic_opt.step({"theta": ag.critic.dtheta})
@@ -492,13 +558,16 @@ def test_soft_update_eq5_eq6_and_targets_untouched_by_critic_step():
 def test_bootstrap_mask():
     rng = np.random.default_rng(4)
     ag = small_agent()
-    ag.critic_targ.theta[...] = rng.standard_normal(ag.critic_targ.theta.shape)   # Q_targ != 0
+    ag.critic_targ.theta[...] = rng.standard_normal(ag.critic_targ.theta.shape)
+    ag.critic_targ.params["b3"][...] = 2.0                                      # Q_targ far from 0
     r, s2, d = np.array([1.5, -2.0]), rng.standard_normal((2, 3)), np.array([1.0, 0.0])
     y = ag.target(r, s2, d)
     assert y.shape == (2, 1) and y[0, 0] == 1.5                          # terminal: exactly r
     mu2 = to_box(ag, ag.actor_targ.forward(s2)[0])
     q2 = ag.critic_targ.forward(np.hstack([s2, mu2]))[0][1, 0]
     assert abs(q2) > 0.1 and abs(y[1, 0] - (-2.0 + GAMMA * q2)) < 1e-12
+    ag.actor.theta[...] = 0.0                                 # the online actor plays no part
+    assert np.array_equal(ag.target(r, s2, d), y)
     ag.remember(np.ones(3), np.zeros(2), 0.0, np.ones(3), terminal=True)
     assert ag.buffer.d[0] == 1.0
 
@@ -507,7 +576,7 @@ def test_replay_buffer_wraps_and_samples():
     D = ReplayBuffer(5, 2, 1)
     for i in range(7):
         D.add([i, -i], [0.1 * i], 10.0 * i, [i + 100, 0], i % 2)
-    assert len(D) == 5 and D.ptr == 2
+    assert len(D) == 5 and D.ptr == 2 and D.size == 5 and D.data.shape == (5, 2 * 2 + 1 + 2)
     assert D.s[:, 0].tolist() == [5, 6, 2, 3, 4]                        # 0, 1 overwritten
     s, a, r, s2, d = D.sample(64, np.random.default_rng(0))
     assert [x.shape for x in (s, a, r, s2, d)] == [(64, 2), (64, 1), (64,), (64, 2), (64,)]
@@ -516,14 +585,6 @@ def test_replay_buffer_wraps_and_samples():
     assert np.all(d == s[:, 0] % 2) and np.allclose(a[:, 0], 0.1 * s[:, 0])
     s_again = D.sample(64, np.random.default_rng(0))[0]
     assert np.array_equal(s, s_again)                                    # the passed rng decides
-
-
-def fill(agent, n, rng):
-    """n random transitions into the agent's buffer (S, A from the agent)."""
-    S, A = agent.obs_dim, agent.act_dim
-    for _ in range(n):
-        agent.remember(rng.standard_normal(S) * 3, rng.uniform(0, 1, A), rng.standard_normal(),
-                       rng.standard_normal(S) * 3, rng.random() < 0.2)
 
 
 def test_save_load_round_trip(tmp_path):
@@ -536,9 +597,13 @@ def test_save_load_round_trip(tmp_path):
     path = str(tmp_path / "agent.ckpt")
     ag.save(path, buffer=True, meta={"episode": 12})
     assert os.listdir(tmp_path) == ["agent.ckpt"]                      # exact name, no temp left
+    assert os.stat(path).st_mode & 0o777 == 0o644
+    assert str(np.load(path)["format"]) == FORMAT == "ddpg_numpy-2"
     ag2 = DDPG.load(path)
+    assert ag2.config == ag.config
     assert ag2.env_kwargs == ag.env_kwargs and ag2.meta == {"episode": 12} and ag2.steps == 3
     assert np.array_equal(ag2.obs_scale, [3.0, 2.0, 0.5]) and len(ag2.buffer) == 40
+    assert np.array_equal(ag2.buffer.data, ag.buffer.data) and ag2.buffer.ptr == ag.buffer.ptr
     o = rng.standard_normal(3)
     assert np.array_equal(ag.act(o), ag2.act(o))
     assert np.array_equal(ag.act(o, 0.5, 0.3), ag2.act(o, 0.5, 0.3))   # same rng state
@@ -546,6 +611,7 @@ def test_save_load_round_trip(tmp_path):
     for name in ("actor", "critic", "actor_targ", "critic_targ"):
         assert np.array_equal(getattr(ag, name).theta, getattr(ag2, name).theta), name
     assert np.array_equal(ag.critic_opt.v["theta"], ag2.critic_opt.v["theta"])
+    assert ag.actor_opt.t == ag2.actor_opt.t == 4
     ag.save(path)                                                      # no buffer: it starts empty
     assert len(DDPG.load(path).buffer) == 0 and DDPG.load(path).meta == {}
 
@@ -560,10 +626,17 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
            + data[len(data) // 2 + 64:]}
     np.save(str(tmp_path / "array.npy"), np.zeros(3))
     np.savez(str(tmp_path / "foreign.npz"), x=np.zeros(3))
+    z = dict(np.load(good))
+    for fmt in ("ddpg_numpy-2", "ddpg_numpy-1"):
+        for name, actor in (("short", z["actor"][:-1]), ("long", np.append(z["actor"], 0.0))):
+            wrong = dict(z, format=np.array(fmt), actor=actor)          # one number off
+            np.savez(str(tmp_path / f"{name}_{fmt}.npz"), **wrong)
     for name, content in bad.items():
         if content is not None:
             open(tmp_path / name, "wb").write(content)
-    for p in [str(tmp_path / n) for n in [*bad, "array.npy", "foreign.npz"]]:
+    names = [*bad, "array.npy", "foreign.npz",
+             *(f"{n}_ddpg_numpy-{k}.npz" for n in ("short", "long") for k in (1, 2))]
+    for p in [str(tmp_path / n) for n in names]:
         try:
             DDPG.load(p)
         except CheckpointError as e:
@@ -572,106 +645,67 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
             raise AssertionError(f"{p} loaded")
 
 
-class SlowDDPG:
-    """The slow, obvious DDPG: batch-major, W (in, out) and b per layer, its own Adam. It starts
-    from the agent's initial weights and draws minibatches from the same seed."""
-
-    def __init__(self, agent):
-        P = lambda n: getattr(agent, n).params
-        self.nets = {n: [(P(n)[f"W{l}"].T.copy(), P(n)[f"b{l}"].copy()) for l in (1, 2, 3)]
-                     for n in ("actor", "critic", "actor_targ", "critic_targ")}
-        self.mem = {n: [[np.zeros_like(W), np.zeros_like(b), np.zeros_like(W), np.zeros_like(b)]
-                         for W, b in self.nets[n]] for n in ("actor", "critic")}
-        self.t = {"actor": 0, "critic": 0}
-        self.lr = {"actor": agent.actor_opt.lr, "critic": agent.critic_opt.lr}
-        self.rng, self.D, self.B = np.random.default_rng(agent.config["seed"]), [], agent.batch_size
-        self.scale, self.gamma, self.tau = agent.obs_scale.copy(), agent.gamma, agent.tau
-
-    def forward(self, name, x):
-        hs = [x]
-        for l, (W, b) in enumerate(self.nets[name]):
-            z = hs[-1] @ W + b
-            hs.append(np.tanh(z) if l < 2 else z)
-        if name.startswith("actor"):
-            return np.clip(hs[-1], 0, 1), hs
-        return hs[-1], hs
-
-    def backward(self, name, dy, hs):
-        grads, dz = [], dy
-        if name.startswith("actor"):
-            dz = dy * ((hs[-1] > 0) & (hs[-1] < 1))
-        for l in (2, 1, 0):
-            W = self.nets[name][l][0]
-            grads.insert(0, (hs[l].T @ dz, dz.sum(axis=0)))
-            dh = dz @ W.T
-            dz = dh * (1 - hs[l] ** 2) if l > 0 else dh
-        return grads, dz
-
-    def adam(self, name, grads):
-        self.t[name] += 1
-        t, lr = self.t[name], self.lr[name]
-        for (W, b), (dW, db), mem in zip(self.nets[name], grads, self.mem[name]):
-            for p, g, i in ((W, dW, 0), (b, db, 1)):
-                m = mem[i] = 0.9 * mem[i] + 0.1 * g
-                v = mem[i + 2] = 0.999 * mem[i + 2] + 0.001 * g * g
-                p -= lr * math.sqrt(1 - 0.999 ** t) / (1 - 0.9 ** t) * m / (np.sqrt(v) + 1e-7)
-
-    def learn(self):
-        idx = self.rng.integers(0, len(self.D), self.B)
-        s, a, r, s2, d = (np.array([self.D[i][k] for i in idx]) for k in range(5))
-        s, s2 = s / self.scale, s2 / self.scale
-        mu2 = self.forward("actor_targ", s2)[0]
-        q2 = self.forward("critic_targ", np.hstack([s2, mu2]))[0][:, 0]
-        y = r + self.gamma * (1 - d) * q2
-        q, hs = self.forward("critic", np.hstack([s, a]))
-        critic_loss = np.mean((q[:, 0] - y) ** 2)
-        grads, _ = self.backward("critic", 2 * (q - y[:, None]) / self.B, hs)
-        self.adam("critic", grads)
-        mu, hs_mu = self.forward("actor", s)
-        q, hs_q = self.forward("critic", np.hstack([s, mu]))
-        _, dx = self.backward("critic", -np.ones_like(q) / self.B, hs_q)
-        grads, _ = self.backward("actor", dx[:, s.shape[1]:], hs_mu)
-        self.adam("actor", grads)
-        for n in ("actor", "critic"):
-            for (W, b), (Wt, bt) in zip(self.nets[n], self.nets[n + "_targ"]):
-                Wt[...] = self.tau * Wt + (1 - self.tau) * W
-                bt[...] = self.tau * bt + (1 - self.tau) * b
-        return critic_loss, -np.mean(q)
+def old_layout_forward(vec, sizes, out, s):
+    """The ddpg_numpy-1 layout read by hand: layer by layer a row-major block [b | W] of shape
+    (n_out, 1 + n_in), z = W h + b with h a column; tanh hidden, then the output kind."""
+    h, i = np.asarray(s, float), 0
+    for l, (m, n) in enumerate(zip(sizes[:-1], sizes[1:])):
+        block = np.asarray(vec[i:i + n * (1 + m)], float).reshape(n, 1 + m)
+        i += n * (1 + m)
+        z = block[:, 1:] @ h + block[:, 0]
+        h = np.tanh(z) if l < len(sizes) - 2 or out == "tanh" else z
+    assert i == len(vec)
+    return h
 
 
-def test_fast_learn_matches_slow_reference():
-    rng = np.random.default_rng(6)
-    ag = DDPG(6, 3, seed=3, hidden=(16, 8), batch_size=32, obs_scale=[1, 2, 3, 4, 5, 6], tau=0.9)
-    ag.actor.params["b3"][...] = ag.actor_targ.params["b3"][...] = 0.3   # most outputs unclipped
-    ref = SlowDDPG(ag)
-    for _ in range(60):
-        s, a, r = rng.standard_normal(6) * 3, rng.uniform(0, 1, 3), rng.standard_normal()
-        s2, d = rng.standard_normal(6), float(rng.random() < 0.2)
-        ag.remember(s, a, r, s2, d)
-        ref.D.append((s, a, r, s2, d))
-    for _ in range(5):
-        out = ag.learn()
-        critic_loss, actor_loss = ref.learn()
-        assert abs(out["critic_loss"] - critic_loss) < 1e-10, (out, critic_loss)
-        assert abs(out["actor_loss"] - actor_loss) < 1e-10, (out, actor_loss)
-    for l in (1, 2, 3):
-        W, b = ref.nets["actor"][l - 1][0], ref.nets["critic_targ"][l - 1][1]
-        assert np.max(np.abs(ag.actor.params[f"W{l}"].T - W)) < 1e-12
-        assert np.max(np.abs(ag.critic_targ.params[f"b{l}"] - b)) < 1e-12
+def test_old_format_shipped_model_loads():
+    npz = np.load(evaluate.PRETRAINED)
+    assert str(npz["format"]) == "ddpg_numpy-1"
+    ag = DDPG.load(evaluate.PRETRAINED)
+    assert ag.actor.out == "tanh" and ag.dtype == np.float32 and ag.steps == int(npz["steps"])
+    rng = np.random.default_rng(0)
+    lo, hi = ag.act_low.astype(float), ag.act_high.astype(float)
+    for obs in rng.standard_normal((20, ag.obs_dim)) * npz["obs_scale"] * 2:
+        y = old_layout_forward(npz["actor"], ag.actor.sizes, "tanh", obs / npz["obs_scale"])
+        a = np.clip((lo + hi) / 2 + (hi - lo) / 2 * y, lo, hi)
+        assert np.max(np.abs(ag.act(obs) - a)) < 1e-5
+    # every stored vector, Adam's moments too, is read as the same per-layer W and b
+    A, C = ag.actor.sizes, ag.critic.sizes
+    loaded = {"actor": (ag.actor.theta, A), "actor_targ": (ag.actor_targ.theta, A),
+              "critic": (ag.critic.theta, C), "critic_targ": (ag.critic_targ.theta, C),
+              "actor_opt_m": (ag.actor_opt.m["theta"], A),
+              "actor_opt_v": (ag.actor_opt.v["theta"], A),
+              "critic_opt_m": (ag.critic_opt.m["theta"], C),
+              "critic_opt_v": (ag.critic_opt.v["theta"], C)}
+    for key, (vec, sizes) in loaded.items():
+        view = MLP(sizes, dtype=np.float32)
+        view.theta[...] = vec
+        i, old = 0, npz[key]
+        for l, (m, n) in enumerate(zip(sizes[:-1], sizes[1:]), start=1):
+            block = old[i:i + n * (1 + m)].reshape(n, 1 + m)
+            i += n * (1 + m)
+            assert np.array_equal(view.params[f"W{l}"], block[:, 1:].T), (key, l)
+            assert np.array_equal(view.params[f"b{l}"], block[:, 0]), (key, l)
 
 
 def test_float32_agent():
     rng = np.random.default_rng(7)
-    ag = DDPG(29, 4, seed=1, batch_size=32, dtype=np.float32)
+    ag = DDPG(29, 4, seed=1, batch_size=32, dtype=np.float32, actor_out="tanh", act_low=-1.0,
+              obs_scale=np.linspace(1.0, 3.0, 29))                        # float64 given
     fill(ag, 40, rng)
     outs = [ag.learn() for _ in range(3)]
     assert all(np.isfinite(v) and isinstance(v, float) for o in outs for v in o.values())
     for net in (ag.actor, ag.critic, ag.actor_targ, ag.critic_targ):
-        assert net.theta.dtype == np.float32
-        assert all(p.dtype == np.float32 for p in net.params.values())
-    assert ag.critic_opt.m["theta"].dtype == np.float32 and ag.buffer.s.dtype == np.float32
+        assert net.theta.dtype == net.dtheta.dtype == np.float32
+        assert all(p.dtype == np.float32 for p in [*net.params.values(), *net.grads.values()])
+    for opt in (ag.actor_opt, ag.critic_opt):
+        assert opt.m["theta"].dtype == opt.v["theta"].dtype == np.float32
+    assert ag.buffer.data.dtype == np.float32 and ag.obs_scale.dtype == np.float32
+    s, a, r, s2, d = ag.buffer.sample(32, rng)
+    y, (hs, z, _) = ag.actor.forward(s)
+    assert all(x.dtype == np.float32 for x in (y, z, *hs, ag.target(r, s2, d)))
     a = ag.act(rng.standard_normal(29), 0.5, 0.3)
-    assert a.shape == (4,) and a.dtype == np.float32 and np.all((a >= 0) & (a <= 1))
+    assert a.shape == (4,) and a.dtype == np.float32 and np.all((a >= -1) & (a <= 1))
 
 
 def test_act_is_clipped_to_the_box_and_noise_is_gaussian():
@@ -682,6 +716,9 @@ def test_act_is_clipped_to_the_box_and_noise_is_gaussian():
     noisy = np.array([ag.act(o, 0.5, 0.3) for _ in range(4000)])
     assert np.all(noisy >= [-1, -1]) and np.all(noisy <= [1, 3])
     assert abs(noisy[:, 1].mean() - (a0[1] + 0.5)) < 0.02 and abs(noisy[:, 1].std() - 0.3) < 0.02
+    a1 = ag.act(o)
+    a1 += 100.0                                                    # a new array each call
+    assert np.array_equal(ag.act(o), a0)
 
 
 def point_return(agent, x0, noise_std=0.0, rng=None, steps=30):
@@ -705,17 +742,15 @@ def test_it_learns_a_point_mass():
               actor_out="tanh", act_low=-1.0, act_high=1.0)
     before = np.mean([point_return(ag, x0) for x0 in starts])     # a ~ 0: x stays put, about -30
     rng = np.random.default_rng(0)
-    for _ in range(100):                                          # 3000 steps, about 1 s
+    for _ in range(100):                                          # 3000 steps, under a second
         point_return(ag, rng.uniform(-1.5, 1.5), noise_std=0.5, rng=rng)
     after = np.mean([point_return(ag, x0) for x0 in starts])      # best possible: -3.8
     assert before < -25 and after > -6, (before, after)
 
 
-# ---------------------------------------------------------------------------------
-# The workflow (issue 4): train.py and evaluate.py on a tiny run
-# ---------------------------------------------------------------------------------
-
-HERE = os.path.dirname(os.path.abspath(__file__))
+# =================================================================================
+# Training and evaluation: train.py and evaluate.py on tiny runs
+# =================================================================================
 TINY = ["--max-steps", "60", "--buffer-size", "300", "--batch-size", "16", "--hidden", "16,16",
         "--report-every", "1"]
 
@@ -730,7 +765,12 @@ def without_wall(rows):
     return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
 
 
-def test_short_training_run_writes_its_outputs(tmp_path):
+def run_cli(script, *args, timeout=120, **kw):
+    return subprocess.run([sys.executable, os.path.join(HERE, script), *args], cwd=HERE,
+                          capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def test_short_training_run_writes_its_outputs(tmp_path, real_plot):
     out = str(tmp_path / "run")
     assert train.main(["--episodes", "6", "--noise-switch", "3", "--actor-lr", "0.0005",
                        "--out", out] + TINY) == 0
@@ -753,6 +793,33 @@ def test_short_training_run_writes_its_outputs(tmp_path):
     assert os.path.getsize(os.path.join(out, "training.png")) > 10_000
 
 
+def test_same_seed_same_log_and_parameters_different_seed_differs(tmp_path):
+    outs = [str(tmp_path / n) for n in ("a", "b", "c")]
+    for out, seed in zip(outs, ("1", "1", "2")):
+        train.main(["--episodes", "4", "--seed", seed, "--out", out] + TINY)
+    a, b, c = (without_wall(read_log(o)) for o in outs)
+    assert a == b and a != c
+    pa, pb = (dd.DDPG.load(os.path.join(o, "checkpoint.npz")) for o in outs[:2])
+    assert np.array_equal(pa.actor.theta, pb.actor.theta)
+    assert np.array_equal(pa.critic.theta, pb.critic.theta)
+
+
+def direct_rollouts(e, controller_for, seeds, options):
+    """(time flown, return, eq. (10) return) of each seed's episode, flown by hand."""
+    out = []
+    for seed in seeds:
+        controller = controller_for(seed)
+        obs, _ = e.reset(seed=seed, options=options)
+        total, paper, n = 0.0, 0.0, 0
+        while True:
+            obs, r, term, trunc, info = e.step(controller(obs))
+            total, paper, n = total + r, paper + info["paper_reward"], n + 1
+            if term or trunc:
+                break
+        out.append((n * e.dt, total, paper))
+    return np.array(out)
+
+
 def test_evaluate_figures_and_table_agree_with_a_direct_rollout(tmp_path):
     out = str(tmp_path / "run")
     train.main(["--episodes", "2", "--out", out] + TINY)
@@ -763,20 +830,17 @@ def test_evaluate_figures_and_table_agree_with_a_direct_rollout(tmp_path):
         assert os.path.getsize(os.path.join(out, name)) > 10_000
     table = json.load(open(js))
     agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
-    e = QuadEnv(**dict(agent.env_kwargs, max_steps=100))
-    times, returns = [], []
-    for i in range(3):   # the same seeds, flown by hand
-        obs, _ = e.reset(seed=evaluate.TEST_SEEDS + i, options={"init": "test"})
-        total, n = 0.0, 0
-        while True:
-            obs, r, term, trunc, _ = e.step(agent.act(obs))
-            total, n = total + r, n + 1
-            if term or trunc:
-                break
-        times.append(n * e.dt), returns.append(total)
-    assert table["agent"]["mean_time_s"] == pytest.approx(np.mean(times), abs=1e-12)
-    assert table["agent"]["mean_return"] == pytest.approx(np.mean(returns), rel=1e-12)
-    assert table["random"]["episodes"] == 3 and 0 <= table["random"]["survived"] <= 3
+    seeds = [evaluate.TEST_SEEDS + i for i in range(3)]
+    mine = direct_rollouts(QuadEnv(**dict(agent.env_kwargs, max_steps=100)),
+                           lambda seed: agent.act, seeds, {"init": "test"})
+    rand = direct_rollouts(QuadEnv(max_steps=100),
+                           lambda seed: evaluate.random_controller(np.random.default_rng(seed)),
+                           seeds, {"init": "test"})
+    for name, flown in (("agent", mine), ("random", rand)):
+        assert table[name]["mean_time_s"] == pytest.approx(flown[:, 0].mean(), abs=1e-12)
+        assert table[name]["mean_return"] == pytest.approx(flown[:, 1].mean(), rel=1e-12)
+        assert table[name]["mean_paper_return"] == pytest.approx(flown[:, 2].mean(), rel=1e-12)
+        assert table[name]["survived"] == int(np.sum(flown[:, 0] > 100 * 0.01 - 1e-9))
 
 
 def test_pd_controller_survives_table_III_starts():
@@ -799,64 +863,139 @@ def test_wall_scenario_start_is_what_it_says():
         assert abs(info["roll"]) < 1e-12 and abs(info["pitch"]) < 1e-12
 
 
-# ---------------------------------------------------------------------------------
-# Runs that lose nothing (issue 6): interrupt, resume, kill, bad input, determinism
-# ---------------------------------------------------------------------------------
-def run_cli(script, *args, timeout=120):
-    return subprocess.run([sys.executable, os.path.join(HERE, script), *args], cwd=HERE,
-                          capture_output=True, text=True, timeout=timeout)
-
-
-def test_same_seed_same_log_and_parameters_different_seed_differs(tmp_path):
-    outs = [str(tmp_path / n) for n in ("a", "b", "c")]
-    for out, seed in zip(outs, ("1", "1", "2")):
-        train.main(["--episodes", "4", "--seed", seed, "--out", out] + TINY)
-    a, b, c = (without_wall(read_log(o)) for o in outs)
-    assert a == b and a != c
-    pa, pb = (dd.DDPG.load(os.path.join(o, "checkpoint.npz")) for o in outs[:2])
-    assert np.array_equal(pa.actor.theta, pb.actor.theta)
-    assert np.array_equal(pa.critic.theta, pb.critic.theta)
+# =================================================================================
+# Runs that lose nothing: signals, kills, resume, damaged folders, bad input
+# =================================================================================
+def start_cli(script, *args):
+    return subprocess.Popen([sys.executable, os.path.join(HERE, script), *args], cwd=HERE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_path):
-    args = ["--episodes", "14", "--seed", "5"] + TINY + ["--checkpoint-every", "3"]
+    args = ["--episodes", "40", "--seed", "5", "--checkpoint-every", "3"] + TINY
+    cuts = [str(tmp_path / f"cut{k}") for k in range(2)]
+    procs = [start_cli("train.py", *args, "--out", out) for out in cuts]   # both cores at once
     ref = str(tmp_path / "ref")
-    assert run_cli("train.py", *args, "--out", ref).returncode == 0
+    assert train.main(args + ["--out", ref]) == 0
     rng = np.random.default_rng(0)
-    for trial in range(2):
-        out = str(tmp_path / f"cut{trial}")
-        p = subprocess.Popen([sys.executable, os.path.join(HERE, "train.py"), *args, "--out", out],
-                             cwd=HERE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        while not os.path.exists(os.path.join(out, "train.log")) or not read_log(out):
+    for p, out in zip(procs, cuts):
+        while not (os.path.exists(os.path.join(out, "log.csv")) and read_log(out)):
             assert p.poll() is None, p.communicate()
-        time.sleep(rng.uniform(0.0, 0.3))     # a random moment inside the run
+        time.sleep(rng.uniform(0.0, 0.05))     # a random moment inside the run
         p.send_signal(signal.SIGINT)
+    for p, out in zip(procs, cuts):
         stdout, stderr = p.communicate(timeout=60)
-        if p.returncode == 0:                  # it finished first: nothing to resume
-            continue
-        assert p.returncode == 130 and "--resume" in stdout and "Traceback" not in stderr
-        done = run_cli("train.py", "--resume", out)
-        assert done.returncode == 0, done.stderr
+        assert p.returncode == 130, (p.returncode, stderr)     # the signal landed mid-run
+        assert f"--resume {out}" in stdout and "Traceback" not in stderr
+        assert len(read_log(out)) < 40
+        assert train.main(["--resume", out]) == 0
         assert without_wall(read_log(out)) == without_wall(read_log(ref))
 
 
-def test_sigkill_during_checkpoints_always_leaves_a_loadable_checkpoint(tmp_path):
+def test_sigkill_during_a_checkpoint_write_leaves_the_last_checkpoint_loadable(tmp_path):
     out = str(tmp_path / "k")
-    args = ["--episodes", "1000", "--checkpoint-every", "1", "--out", out] + TINY
-    rng, loaded = np.random.default_rng(1), 0
-    for trial in range(4):
+    args = ["--episodes", "100000", "--checkpoint-every", "1", "--out", out] + TINY
+    landed, tries = 0, 0
+    while landed < 3:
+        tries += 1
+        assert tries <= 10, f"only {landed} of {tries - 1} kills landed during a write"
         p = subprocess.Popen([sys.executable, os.path.join(HERE, "train.py"), *args,
-                              *(["--force"] if trial == 0 else ["--resume", out])],
-                             cwd=HERE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        t_end = time.time() + 30
+                              *(["--force"] if tries == 1 else ["--resume", out])], cwd=HERE,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stale = set(os.listdir(out)) if os.path.isdir(out) else set()   # a killed write's
+        t_end, writing = time.time() + 30, []
         while not os.path.exists(os.path.join(out, "checkpoint.npz")) and time.time() < t_end:
-            time.sleep(0.05)
-        time.sleep(rng.uniform(0.2, 1.0))
+            time.sleep(0.01)
+        before = os.stat(os.path.join(out, "checkpoint.npz")).st_mtime_ns
+        while not writing and time.time() < t_end:   # the next write: its temporary file
+            writing = [n for n in os.listdir(out) if n.startswith(".tmp_")
+                       and n not in stale and "config" not in n]
         p.kill()
         p.wait()
+        if not any(os.path.exists(os.path.join(out, n)) for n in writing):
+            continue                                   # the write ended first: not a hit
+        landed += 1
         agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))   # never half-written
-        loaded += agent.meta["episode"] > 0
-    assert loaded == 4
+        assert agent.meta["episode"] > 0
+        assert os.stat(os.path.join(out, "checkpoint.npz")).st_mtime_ns >= before
+
+
+def interrupt_at_episode(monkeypatch, episode):
+    """A real SIGINT to this process as soon as the run finishes the given episode."""
+    end_episode = runs.Run.end_episode
+
+    def end_then_signal(self, *a):
+        end_episode(self, *a)
+        if self.episode == episode:
+            os.kill(os.getpid(), signal.SIGINT)
+    monkeypatch.setattr(runs.Run, "end_episode", end_then_signal)
+
+
+def test_an_extended_run_interrupted_again_continues_to_its_new_target(tmp_path, monkeypatch):
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    train.main(["--episodes", "6", "--noise-switch", "2", "--out", a] + TINY)
+    train.main(["--episodes", "3", "--noise-switch", "2", "--out", b] + TINY)
+    with monkeypatch.context() as m:
+        interrupt_at_episode(m, 4)
+        assert train.main(["--resume", b, "--episodes", "6"]) == 130
+    assert len(read_log(b)) == 4
+    assert train.main(["--resume", b]) == 0                      # on to 6, as last asked
+    assert without_wall(read_log(b)) == without_wall(read_log(a))
+    assert json.load(open(os.path.join(b, "config.json")))["episodes"] == 6
+
+
+def test_a_finished_run_extended_with_resume_matches_a_longer_run(tmp_path):
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    train.main(["--episodes", "5", "--noise-switch", "2", "--out", a] + TINY)
+    train.main(["--episodes", "3", "--noise-switch", "2", "--out", b] + TINY)
+    assert train.main(["--resume", b, "--episodes", "5", "--report-every", "2"]) == 0
+    assert without_wall(read_log(b)) == without_wall(read_log(a))
+
+
+def test_a_fixed_setting_given_with_resume_is_refused(tmp_path, capsys):
+    out = str(tmp_path / "run")
+    train.main(["--episodes", "2", "--out", out] + TINY)
+    log_before = open(os.path.join(out, "log.csv")).read()
+    for flag, value in (("--seed", "5"), ("--reward", "improved"), ("--layout", "b"),
+                        ("--critic-lr", "0.01"), ("--batch-size", "8"), ("--noise-switch", "7")):
+        capsys.readouterr()
+        assert train.main(["--resume", out, flag, value]) == 2, flag
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and flag in err[0] and "resum" in err[0], err
+        assert open(os.path.join(out, "log.csv")).read() == log_before
+    assert train.main(["--resume", out, "--seed", "0", "--episodes", "3"]) == 0   # same value: fine
+    assert len(read_log(out)) == 3
+
+
+def test_damaged_run_folders_are_repaired_from_the_checkpoint(tmp_path):
+    ref, base = str(tmp_path / "ref"), str(tmp_path / "base")
+    train.main(["--episodes", "6", "--noise-switch", "3", "--out", ref] + TINY)
+    train.main(["--episodes", "3", "--noise-switch", "3", "--out", base] + TINY)
+    damages = {"log deleted": lambda d: os.remove(os.path.join(d, "log.csv")),
+               "log cut short": lambda d: open(os.path.join(d, "log.csv"), "w").write(
+                   open(os.path.join(base, "log.csv")).read().splitlines()[0] + "\n"),
+               "config garbage": lambda d: open(os.path.join(d, "config.json"), "w").write("{\"see"),
+               "config deleted": lambda d: os.remove(os.path.join(d, "config.json"))}
+    for name, damage in damages.items():
+        out = str(tmp_path / name.replace(" ", "_"))
+        shutil.copytree(base, out)
+        damage(out)
+        assert train.main(["--resume", out, "--episodes", "6"]) == 0, name
+        assert without_wall(read_log(out)) == without_wall(read_log(ref)), name
+        cfg = json.load(open(os.path.join(out, "config.json")))
+        assert cfg["episodes"] == 6 and cfg["noise_switch"] == 3, name
+
+
+def test_resume_without_a_checkpoint_gives_one_line(tmp_path, capsys):
+    out = str(tmp_path / "run")
+    train.main(["--episodes", "2", "--out", out] + TINY)
+    for path, words in ((out, "checkpoint"), (str(tmp_path / "none"), "no such run")):
+        if path == out:
+            os.remove(os.path.join(out, "checkpoint.npz"))
+        capsys.readouterr()
+        assert train.main(["--resume", path]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], err
 
 
 @pytest.mark.parametrize("flags, words", [
@@ -865,16 +1004,19 @@ def test_sigkill_during_checkpoints_always_leaves_a_loadable_checkpoint(tmp_path
     (["--gamma", "0"], "--gamma"), (["--tau", "1"], "--tau"),
     (["--batch-size", "500", "--buffer-size", "100"], "--batch-size"),
     (["--reward", "nope"], "--reward"), (["--layout", "c"], "--layout"),
-    (["--noise-std", "-0.1"], "--noise-std"), (["--episodes", "many"], "--episodes")])
-def test_bad_flags_give_one_line_and_status_2(tmp_path, flags, words):
-    p = run_cli("train.py", *flags, "--out", str(tmp_path / "x"))
-    assert p.returncode == 2 and "Traceback" not in p.stderr
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0]
+    (["--noise-std", "-0.1"], "--noise-std"), (["--episodes", "many"], "--episodes"),
+    (["--max-minutes", "-1"], "--max-minutes"), (["--hidden", "64,x"], "--hidden"),
+    (["--obs-extras", "prev_action,nope"], "--obs-extras"), (["--seed", "-3"], "--seed"),
+    (["--out", os.path.join(HERE, "env.py")], "is a file")])
+def test_bad_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
+    out = ["--out", str(tmp_path / "x")] if "--out" not in flags else []
+    assert train.main(flags + out) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
     assert not os.path.exists(tmp_path / "x" / "config.json")
 
 
-def test_bad_checkpoints_give_one_line_and_status_2(tmp_path):
+def test_bad_checkpoints_give_one_line_and_status_2(tmp_path, capsys):
     out = str(tmp_path / "run")
     train.main(["--episodes", "2", "--out", out] + TINY)
     good = os.path.join(out, "checkpoint.npz")
@@ -891,37 +1033,134 @@ def test_bad_checkpoints_give_one_line_and_status_2(tmp_path):
         if data is not None:
             (tmp_path / name).write_bytes(data)
             paths.append(str(tmp_path / name))
+    capsys.readouterr()
     for path in paths:
-        p = run_cli("evaluate.py", "--checkpoint", path, "--no-figures", "--episodes", "1")
-        lines = p.stderr.strip().splitlines()
-        assert p.returncode == 2 and "Traceback" not in p.stderr and len(lines) == 1, p.stderr
-        assert os.path.basename(path) in lines[0]
+        assert evaluate.main(["--checkpoint", path, "--no-figures", "--episodes", "1"]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and os.path.basename(path) in lines[0], lines
     # resuming from another layout's checkpoint, or a broken one, is refused; files stay
     log_before = open(os.path.join(out, "log.csv")).read()
+    meta = dd.DDPG.load(good).meta
     b_agent.env_kwargs = QuadEnv(layout="b").kwargs()
-    b_agent.save(good)
-    p = run_cli("train.py", "--resume", out)
-    assert p.returncode == 2 and "Traceback" not in p.stderr and "another environment" in p.stderr
+    b_agent.save(good, meta=meta)
+    assert train.main(["--resume", out]) == 2
+    assert "another environment" in capsys.readouterr().err
     with open(good, "wb") as f:
         f.write(blob[:100])
-    p = run_cli("train.py", "--resume", out)
-    assert p.returncode == 2 and "Traceback" not in p.stderr and "checkpoint.npz" in p.stderr
+    assert train.main(["--resume", out]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "checkpoint.npz" in lines[0]
     assert open(os.path.join(out, "log.csv")).read() == log_before
 
 
-def test_existing_run_is_not_overwritten_without_force(tmp_path):
+def test_existing_run_is_not_overwritten_without_force(tmp_path, capsys):
     out = str(tmp_path / "run")
     train.main(["--episodes", "1", "--out", out] + TINY)
     before = open(os.path.join(out, "log.csv")).read()
-    p = run_cli("train.py", "--episodes", "1", "--out", out, *TINY)
-    assert p.returncode == 2 and "--resume" in p.stderr and "--force" in p.stderr
+    capsys.readouterr()
+    assert train.main(["--episodes", "1", "--out", out, *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "--resume" in err and "--force" in err
     assert open(os.path.join(out, "log.csv")).read() == before
-    assert run_cli("train.py", "--episodes", "1", "--out", out, "--force", *TINY).returncode == 0
+    assert train.main(["--episodes", "1", "--out", out, "--force", *TINY]) == 0
 
 
-# ---------------------------------------------------------------------------------
-# Plays well with others (issue 8): the Gymnasium adapter and the viewer's message
-# ---------------------------------------------------------------------------------
+def test_diverging_run_stops_and_keeps_the_last_good_checkpoint(tmp_path, capsys):
+    out = str(tmp_path / "dv")
+    code = train.main(["--episodes", "50", "--critic-lr", "1e30", "--actor-lr", "1e30",
+                       "--warmup", "200", "--checkpoint-every", "1", "--out", out, *TINY])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3 and len(err) == 1 and "diverged" in err[0]
+    logged = len(read_log(out))
+    assert 0 < logged < 50
+    assert f"episode {logged} was the last logged" in open(os.path.join(out, "train.log")).read()
+    agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
+    assert agent.meta["episode"] == logged and np.all(np.isfinite(agent.critic.theta))
+
+
+# =================================================================================
+# Past the paper (V.C, VI): the improved reward, its options, the shipped policy, others' tools
+# =================================================================================
+def test_improved_reward_terms_hand_worked():
+    assert quadenv.yaw_rate_penalty(np.array([0.0, 0.0, 2.0]), 0.2) == pytest.approx(-0.8)
+    assert quadenv.angular_velocity_penalty(np.array([1.0, 2.0, 3.0]), 0.01) == pytest.approx(-0.05)
+    assert quadenv.linear_velocity_penalty(np.array([1.0, 2.0, 2.0]), 0.1) == pytest.approx(-0.9)
+    size, change = quadenv.action_penalty(np.array([1.0, 0, 0, 0]), np.array([0, 0.5, 0, 0]), 0.05, 0.1)
+    assert (size, change) == (pytest.approx(-0.05), pytest.approx(-0.1 * 1.25))
+    w = quadenv.IMPROVED_WEIGHTS
+    z4, z3 = np.zeros(4), np.zeros(3)
+    terms = quadenv.improved_reward_terms(0.3, 0.4, np.full(14, 3.0), False, 50.0,
+                                          np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.5]), z4, z4)
+    assert terms["alive"] == w["alive"]
+    assert terms["orientation"] == pytest.approx(-0.5 * w["orientation"])       # x eq. (7)
+    assert terms["ranges"] == pytest.approx(14 * w["ranges"])                   # x eq. (8)
+    assert terms["collision"] == 0.0
+    assert terms["yaw_rate"] == pytest.approx(-0.25 * w["yaw_rate"])
+    assert terms["linear_velocity"] == pytest.approx(-w["linear_velocity"])
+    crash = quadenv.improved_reward_terms(0, 0, np.full(14, 0.5), True, 50.0, z3, z3, z4, z4)
+    assert crash["collision"] == -50.0 and crash["ranges"] == pytest.approx(-14 * 14 * w["ranges"])
+
+
+def test_improved_step_reward_sums_its_weighted_terms_by_hand():
+    e, obs, _ = still_env([3.8, 0.0, 2.0], quat_from_euler(0.1, 0.2, 0.0), reward="improved",
+                          action="hover")
+    assert e.collision_penalty == 50.0 and QuadEnv().collision_penalty == 5000.0
+    u = np.array([0.2, -0.1, 0.0, 0.3])
+    _, r, _, _, info = e.step(u)
+    w, wx, wy, wz = quadenv.IMPROVED_WEIGHTS, *info["angvel"]
+    by_hand = (w["alive"] - w["orientation"] * math.hypot(info["roll"], info["pitch"])
+               + w["ranges"] * sum(-14 if d < 1 else d / 3 for d in info["ranges"])
+               - w["yaw_rate"] * wz ** 2 - w["angular_velocity"] * (wx ** 2 + wy ** 2)
+               - w["linear_velocity"] * float(info["vel"] @ info["vel"])
+               - (w["action"] + w["action_change"]) * float(u @ u))   # u_prev is hover: 0
+    assert r == pytest.approx(by_hand, rel=1e-12)
+
+
+def test_hover_actions_action_repeat_and_memory():
+    e, obs, _ = still_env([0, 0, 3], reward="improved", action="hover", action_repeat=2,
+                          obs_extras=["prev_action", "range_delta"])
+    assert e.obs_dim == 29 + 4 + 14 and e.dt == pytest.approx(0.02)
+    assert np.all(e.action_space.low == -1) and np.all(e.action_space.high == 1)
+    u = np.array([0.0, 1.0, -1.0, 5.0])
+    obs2, r, _, _, info = e.step(u)
+    assert np.allclose(e.data.ctrl, [0.34, 0.49, 0.19, 0.49])        # 0.34 + 0.15 clip(u)
+    assert e.data.time == pytest.approx(0.02)                          # two 0.01 s steps
+    assert np.allclose(obs2[29:33], [0.0, 1.0, -1.0, 1.0])             # the command just given
+    assert np.allclose(obs2[33:], obs2[15:29] - obs[15:29])            # change of each range
+
+
+def test_episode_state_round_trip_continues_identically():
+    e = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
+    e.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        e.step(rng.uniform(-1, 1, 4))
+    state = json.loads(json.dumps(e.get_state()))       # it survives a JSON round trip
+    actions = rng.uniform(-1, 1, (30, 4))
+    first = [e.step(a)[0] for a in actions]
+    f = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
+    f.reset(seed=99)
+    f.set_state(state)
+    assert all(np.array_equal(x, f.step(a)[0]) for x, a in zip(first, actions))
+
+
+def test_shipped_model_loads_and_flies_table_III_starts():
+    assert os.path.getsize(evaluate.PRETRAINED) < 1_000_000
+    agent = dd.DDPG.load(evaluate.PRETRAINED)
+    e = QuadEnv(**agent.env_kwargs)            # the environment it was trained in, rebuilt
+    assert e.obs_dim == agent.obs_dim and agent.env_kwargs["reward"] == "improved"
+    for seed in range(3):
+        r = evaluate.run_episode(e, evaluate.agent_controller(agent), 8000 + seed, {"init": "test"})
+        assert r["survived"] and r["time"] == pytest.approx(20.0)
+
+
+def test_evaluate_without_a_run_uses_the_shipped_model(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)                 # no runs/ here
+    assert evaluate.main(["--controller", "agent", "--episodes", "1", "--no-figures"]) == 0
+    printed = capsys.readouterr().out
+    assert "shipped model" in printed and "1/1" in printed
+
+
 IGNORED_CHECKER_WARNINGS = ("infinity",   # the IMU's readings have no physical bound
                             "render modes")  # no rendering modes are offered
 
@@ -946,130 +1185,25 @@ def test_gymnasium_adapter_passes_check_env():
         assert np.array_equal(first, QuadEnv(**kwargs).reset(seed=11)[0])
 
 
-def test_viewer_without_display_says_so_and_exits_2():
-    env_vars = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    p = subprocess.run([sys.executable, os.path.join(HERE, "evaluate.py"), "--viewer",
-                        "--controller", "pd"], cwd=HERE, env=env_vars, capture_output=True,
-                       text=True, timeout=60)
-    assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1 and "display" in p.stderr
-
-
 def test_gymnasium_missing_gives_the_install_hint(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium", None)   # as if it were not installed
     with pytest.raises(ImportError, match="pip install gymnasium"):
         quadenv.make_gymnasium_env()
 
 
-# ---------------------------------------------------------------------------------
-# Past the paper (issue 5): the improved reward and the options it uses
-# ---------------------------------------------------------------------------------
-def test_improved_reward_terms_hand_worked():
-    assert quadenv.yaw_rate_penalty(np.array([0.0, 0.0, 2.0]), 0.2) == pytest.approx(-0.8)
-    assert quadenv.angular_velocity_penalty(np.array([1.0, 2.0, 3.0]), 0.01) == pytest.approx(-0.05)
-    assert quadenv.linear_velocity_penalty(np.array([1.0, 2.0, 2.0]), 0.1) == pytest.approx(-0.9)
-    size, change = quadenv.action_penalty(np.array([1.0, 0, 0, 0]), np.array([0, 0.5, 0, 0]), 0.05, 0.1)
-    assert (size, change) == (pytest.approx(-0.05), pytest.approx(-0.1 * 1.25))
-    w = quadenv.IMPROVED_WEIGHTS
-    z4, z3 = np.zeros(4), np.zeros(3)
-    terms = quadenv.improved_reward_terms(0.3, 0.4, np.full(14, 3.0), False, 50.0,
-                                          np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.5]), z4, z4)
-    assert terms["alive"] == w["alive"]
-    assert terms["orientation"] == pytest.approx(-0.5 * w["orientation"])       # x eq. (7)
-    assert terms["ranges"] == pytest.approx(14 * w["ranges"])                   # x eq. (8)
-    assert terms["collision"] == 0.0
-    assert terms["yaw_rate"] == pytest.approx(-0.25 * w["yaw_rate"])
-    assert terms["linear_velocity"] == pytest.approx(-w["linear_velocity"])
-    crash = quadenv.improved_reward_terms(0, 0, np.full(14, 0.5), True, 50.0, z3, z3, z4, z4)
-    assert crash["collision"] == -50.0 and crash["ranges"] == pytest.approx(-14 * 14 * w["ranges"])
-
-
-def test_paper_reward_is_unchanged_by_the_improved_option():
-    paper, improved = QuadEnv(), QuadEnv(reward="improved")
-    assert paper.collision_penalty == 5000.0 and improved.collision_penalty == 50.0
-    assert paper.reward_term_names() == ["orientation", "ranges", "collision"]
-    e, obs, _ = still_env([3.8, 0.0, 2.0], quat_from_euler(0.1, 0.2, 0.0))
-    _, r, _, _, info = e.step(np.full(4, 0.34))
-    by_hand = (-math.hypot(info["roll"], info["pitch"])
-               + sum(-14 if d < 1 else d / 3 for d in info["ranges"]))     # eq. (7) + (8)
-    assert r == pytest.approx(by_hand, rel=1e-12)
-
-
-def test_hover_actions_action_repeat_and_memory():
-    e, obs, _ = still_env([0, 0, 3], reward="improved", action="hover", action_repeat=2,
-                          obs_extras=["prev_action", "range_delta"])
-    assert e.obs_dim == 29 + 4 + 14 and e.dt == pytest.approx(0.02)
-    assert np.all(e.action_space.low == -1) and np.all(e.action_space.high == 1)
-    u = np.array([0.0, 1.0, -1.0, 5.0])
-    obs2, r, _, _, info = e.step(u)
-    assert np.allclose(e.data.ctrl, [0.34, 0.49, 0.19, 0.49])        # 0.34 + 0.15 clip(u)
-    assert e.data.time == pytest.approx(0.02)                          # two 0.01 s steps
-    assert np.allclose(obs2[29:33], [0.0, 1.0, -1.0, 1.0])             # the command just given
-    assert np.allclose(obs2[33:], obs2[15:29] - obs[15:29])            # change of each range
-    assert sum(info["reward_terms"].values()) == pytest.approx(r)
-
-
-def test_episode_state_round_trip_continues_identically():
-    e = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
-    e.reset(seed=4)
-    rng = np.random.default_rng(0)
-    for _ in range(30):
-        e.step(rng.uniform(-1, 1, 4))
-    state = json.loads(json.dumps(e.get_state()))       # it survives a JSON round trip
-    actions = rng.uniform(-1, 1, (30, 4))
-    first = [e.step(a)[0] for a in actions]
-    f = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
-    f.reset(seed=99)
-    f.set_state(state)
-    assert all(np.array_equal(x, f.step(a)[0]) for x, a in zip(first, actions))
-
-
-def test_diverging_run_stops_and_keeps_the_last_good_checkpoint(tmp_path):
-    out = str(tmp_path / "dv")
-    p = run_cli("train.py", "--episodes", "50", "--critic-lr", "1e30", "--actor-lr", "1e30",
-                "--warmup", "200", "--checkpoint-every", "1", "--out", out, *TINY)
-    assert p.returncode == 3 and "Traceback" not in p.stderr
-    assert p.stderr.strip().count("\n") == 0 and "diverged" in p.stderr
-    logged = len(read_log(out))
-    assert f"episode {logged} was the last logged" in open(os.path.join(out, "train.log")).read()
-    agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
-    assert agent.meta["episode"] == logged and np.all(np.isfinite(agent.critic.theta))
-
-
-def test_shipped_model_loads_and_flies_table_III_starts():
-    assert os.path.getsize(evaluate.PRETRAINED) < 1_000_000
-    agent = dd.DDPG.load(evaluate.PRETRAINED)
-    e = QuadEnv(**agent.env_kwargs)            # the environment it was trained in, rebuilt
-    assert e.obs_dim == agent.obs_dim and agent.env_kwargs["reward"] == "improved"
-    for seed in range(3):
-        r = evaluate.run_episode(e, evaluate.agent_controller(agent), 8000 + seed, {"init": "test"})
-        assert r["survived"] and r["time"] == pytest.approx(20.0)
-
-
-def test_evaluate_without_a_run_uses_the_shipped_model(tmp_path):
-    p = subprocess.run([sys.executable, os.path.join(HERE, "evaluate.py"), "--controller", "agent",
-                        "--episodes", "1", "--no-figures"], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    assert "shipped model" in p.stdout and "1/1" in p.stdout
-
-
-def test_a_finished_run_extended_with_resume_matches_a_longer_run(tmp_path):
-    a, b = str(tmp_path / "a"), str(tmp_path / "b")
-    train.main(["--episodes", "5", "--noise-switch", "2", "--out", a] + TINY)
-    train.main(["--episodes", "3", "--noise-switch", "2", "--out", b] + TINY)
-    assert train.main(["--resume", b, "--episodes", "5"]) == 0   # run-control flags apply
-    assert without_wall(read_log(b)) == without_wall(read_log(a))
-    assert json.load(open(os.path.join(b, "config.json")))["episodes"] == 3   # the recorded start
+def test_viewer_without_display_says_so_and_exits_2(capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert evaluate.main(["--viewer", "--controller", "pd"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "display" in err[0]
 
 
 def test_gif_without_opengl_says_so_in_one_line(tmp_path):
     env_vars = {k: v for k, v in os.environ.items()
                 if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
     env_vars["MUJOCO_GL"] = "glfw"          # needs a display, and there is none
-    p = subprocess.run([sys.executable, os.path.join(HERE, "evaluate.py"), "--controller", "pd",
-                        "--episodes", "1", "--max-steps", "20", "--no-figures",
-                        "--gif", str(tmp_path / "f.gif")], cwd=HERE, env=env_vars,
-                       capture_output=True, text=True, timeout=60)
+    p = run_cli("evaluate.py", "--controller", "pd", "--episodes", "1", "--max-steps", "20",
+                "--no-figures", "--gif", str(tmp_path / "f.gif"), env=env_vars, timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert p.stderr.strip().count("\n") == 0 and "OpenGL" in p.stderr

@@ -1,0 +1,361 @@
+"""The run folder: everything that keeps a training run safe, out of the training loop's way.
+
+train.py calls these by name. A run folder runs/<reward>-seed<seed>/ holds
+  config.json     every setting and the package versions (a readable copy of the checkpoint's)
+  log.csv         one row per episode
+  checkpoint.npz  networks, Adam, replay buffer, every generator, the log, the episode in flight
+  best.npz        the policy that validated best (when validation is on)
+  train.log       every line the run printed
+  training.png    return and episode length per episode (the analogue of Fig. 6)
+Bad input ends in one line and status 2 (BadInput); Ctrl-C and SIGTERM save, then stop.
+"""
+import csv
+import glob
+import json
+import math
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+
+import ddpg_numpy as dd
+
+EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_SIGINT, EXIT_SIGTERM = 2, 3, 130, 143
+REPORT_SECONDS = 10.0          # at least one progress line this often
+LOG_FIELDS = ["episode", "steps", "return", "length", "crashed"]   # then r_<term>, losses, time
+
+
+class BadInput(Exception):
+    """Bad flags or a bad run folder: main() prints one line and returns status 2."""
+
+
+class Diverged(Exception):
+    """Losses, parameters or a transition stopped being finite."""
+
+
+def fail(msg):
+    raise BadInput(msg)
+
+
+def report_bad_input(prog, error):
+    """The one line for bad input, on stderr; returns the exit status."""
+    print(f"{prog}: error: {error}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+# ---- one table of value rules for the flags of train.py and evaluate.py
+def _sizes(text):
+    try:
+        return all(int(h) > 0 for h in text.split(","))
+    except ValueError:
+        return False
+
+
+RULES = {   # setting: (test of value v given every setting a, what it must be)
+    "episodes": (lambda v, a: v > 0, "must be > 0"),
+    "seed": (lambda v, a: v >= 0, "must be >= 0"),
+    "max_steps": (lambda v, a: v > 0, "must be > 0"),
+    "action_repeat": (lambda v, a: v > 0, "must be > 0"),
+    "collision_penalty": (lambda v, a: v >= 0, "must be >= 0"),
+    "actor_lr": (lambda v, a: v > 0, "must be > 0"),
+    "critic_lr": (lambda v, a: v > 0, "must be > 0"),
+    "gamma": (lambda v, a: 0 < v <= 1, "must be in (0, 1]"),
+    "tau": (lambda v, a: 0 <= v < 1, "must be in [0, 1)"),
+    "noise_std": (lambda v, a: v >= 0, "must be >= 0"),
+    "noise_switch": (lambda v, a: v >= 0, "must be >= 0"),
+    "buffer_size": (lambda v, a: v > 0, "must be > 0"),
+    "batch_size": (lambda v, a: 0 < v <= a.get("buffer_size", v), "must be in [1, --buffer-size]"),
+    "hidden": (lambda v, a: _sizes(v), "expected positive sizes like 64,64"),
+    "warmup": (lambda v, a: v >= 0, "must be >= 0"),
+    "curriculum": (lambda v, a: v >= 0, "must be >= 0"),
+    "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
+    "max_minutes": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
+    "checkpoint_every": (lambda v, a: v > 0, "must be > 0"),
+    "report_every": (lambda v, a: v > 0, "must be > 0"),
+}
+
+
+def check(settings):
+    """Every value of settings (a dict) that breaks its rule is named in one line."""
+    for name, value in settings.items():
+        if name in RULES and value is not None and not RULES[name][0](value, settings):
+            fail(f"argument --{name.replace('_', '-')}: {RULES[name][1]}, got {value!r}")
+
+
+# ---- signals: Ctrl-C and SIGTERM ask the loop to stop after the current step
+class StopSignals:
+    """While active, SIGINT and SIGTERM only set .signal; the loop checks it every step."""
+
+    def __enter__(self):
+        self.signal = None
+        self.old = {s: signal.signal(s, self.on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def on_signal(self, signum, frame):
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for s, handler in self.old.items():
+            signal.signal(s, handler)
+
+
+# ---- the run folder
+def new_folder(out, force):
+    """Make out for a new run; refuse to overwrite a run (or a file) without --force."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        fail(f"--out {out}: is a file, not a folder")
+    if os.path.exists(os.path.join(out, "config.json")) and not force:
+        fail(f"{out} already holds a run: use --resume {out} to continue it or --force to overwrite")
+    os.makedirs(out, exist_ok=True)
+    for name in ("checkpoint.npz", "best.npz", "train.log", "log.csv", "training.png"):
+        if os.path.exists(os.path.join(out, name)):
+            os.remove(os.path.join(out, name))
+
+
+def write_config(out, cfg):
+    """config.json, written atomically: a readable record of every setting."""
+    tmp = os.path.join(out, ".tmp_config.json")
+    with open(tmp, "w") as f:
+        json.dump(cfg, f, indent=2)
+    os.replace(tmp, os.path.join(out, "config.json"))
+
+
+def read_resume_checkpoint(out):
+    """(agent, meta) of out's checkpoint.npz; one clear line if there is none to resume."""
+    if not os.path.isdir(out):
+        fail(f"--resume {out}: no such run folder")
+    path = os.path.join(out, "checkpoint.npz")
+    if not os.path.isfile(path):
+        fail(f"--resume {out}: no checkpoint.npz there, nothing to resume (start anew with --force)")
+    try:
+        agent = dd.DDPG.load(path)
+    except dd.CheckpointError as e:
+        fail(str(e))
+    if "config" not in agent.meta or "log" not in agent.meta:
+        fail(f"{path}: not a training checkpoint of train.py (no run state inside)")
+    return agent, agent.meta
+
+
+def package_versions():
+    import matplotlib
+    import mujoco
+    return {"python": sys.version.split()[0], "numpy": np.__version__,
+            "mujoco": mujoco.__version__, "matplotlib": matplotlib.__version__}
+
+
+def mark_latest(out):
+    """runs/latest names the newest run: a symlink, or a one-line text file where none can be made."""
+    latest = os.path.join(os.path.dirname(os.path.abspath(out)), "latest")
+    try:
+        if os.path.islink(latest) or os.path.isfile(latest):
+            os.remove(latest)
+        os.symlink(os.path.basename(os.path.abspath(out)), latest)
+    except OSError:
+        with open(latest, "w") as f:
+            f.write(os.path.abspath(out) + "\n")
+
+
+def clock(seconds):
+    m, s = divmod(int(seconds), 60)
+    return f"{m // 60}:{m % 60:02d}:{s:02d}"
+
+
+class Run:
+    """A training run's counters, generators, log and files. The loop reads episode,
+    total_steps and rngs, and calls the methods below by name; nothing here learns."""
+
+    def __init__(self, out, cfg, rngs, stop, reward_terms, rows=(), state=None):
+        self.out, self.cfg, self.rngs, self.stop = out, cfg, rngs, stop
+        state = state or {"episode": 0, "total_steps": 0, "wall": 0.0, "best": None}
+        self.episode, self.total_steps = state["episode"], state["total_steps"]
+        self.wall, self.best = state["wall"], state["best"]
+        self.rows = list(rows)                 # log.csv so far; the checkpoint carries it too
+        self.fields = (LOG_FIELDS + [f"r_{k}" for k in reward_terms]
+                       + ["noise_mean", "critic_loss", "actor_loss", "q_mean", "wall_seconds"])
+        self.ep, self.in_episode, self.obs_in_flight = None, False, None
+        self.checkpoint = os.path.join(out, "checkpoint.npz")
+
+    @classmethod
+    def restore(cls, out, cfg, agent, env, meta, stop):
+        """The run a checkpoint left off; env is put back where it was, episode in flight too."""
+        rngs = {k: np.random.default_rng() for k in meta["rngs"]}
+        for k, state in meta["rngs"].items():
+            rngs[k].bit_generator.state = state
+        run = cls(out, cfg, rngs, stop, env.reward_term_names(), meta["log"], meta)
+        env.reset(seed=0)
+        env.np_random.bit_generator.state = meta["env_rng"]
+        if meta["in_episode"]:
+            run.obs_in_flight, run.ep, run.in_episode = env.set_state(meta["env_state"]), meta["ep"], True
+        return run
+
+    def open(self, banner):
+        """Start writing: log.csv anew from the rows so far, train.log appended, the banner."""
+        for stale in glob.glob(os.path.join(self.out, ".tmp_*")):   # left by a kill mid-write
+            os.remove(stale)
+        self.log_file = open(os.path.join(self.out, "log.csv"), "w", newline="")
+        self.log = csv.DictWriter(self.log_file, fieldnames=self.fields)
+        self.log.writeheader()
+        self.log.writerows(self.rows)
+        self.log_file.flush()
+        self.text_log = open(os.path.join(self.out, "train.log"), "a")
+        self.say(banner)
+        self.t0, self.t0_steps = time.perf_counter(), self.total_steps
+        self.last_report, self.wall0 = self.t0, self.wall - self.t0
+
+    def say(self, line):
+        print(line, flush=True)
+        self.text_log.write(line + "\n")
+        self.text_log.flush()
+
+    @property
+    def stop_requested(self):
+        return self.stop.signal is not None
+
+    # ---- called by the loop, in the loop's order
+    def begin_episode(self, info):
+        self.ep = {"return": 0.0, "length": 0, "terms": {k: 0.0 for k in info["reward_terms"]},
+                   "losses": [0.0, 0.0, 0.0], "updates": 0}
+        self.in_episode = True
+
+    def check_transition(self, s2, r):
+        if not math.isfinite(r + float(np.sum(s2))):
+            raise Diverged(f"non-finite transition at episode {self.episode + 1}")
+
+    def after_step(self, r, info, stats):
+        """Count the step; add its reward terms and losses to the episode's sums."""
+        ep = self.ep
+        if stats is not None:
+            losses = (stats["critic_loss"], stats["actor_loss"], stats["q_mean"])
+            if not math.isfinite(losses[0] + losses[1]):
+                raise Diverged(f"loss is not finite at episode {self.episode + 1}")
+            ep["losses"] = [x + y for x, y in zip(ep["losses"], losses)]
+            ep["updates"] += 1
+        self.total_steps += 1
+        ep["return"] += r
+        ep["length"] += 1
+        for k, v in info["reward_terms"].items():
+            ep["terms"][k] += v
+        self.wall = self.wall0 + time.perf_counter()
+
+    def end_episode(self, crashed, noise_mean):
+        """A row of log.csv; a progress line every --report-every episodes (or 10 s)."""
+        self.episode += 1
+        self.in_episode = False
+        row = self.episode_row(crashed, noise_mean)
+        self.log.writerow(row)
+        self.log_file.flush()
+        self.rows.append(row)
+        now = time.perf_counter()
+        if self.episode % self.cfg["report_every"] == 0 or now - self.last_report > REPORT_SECONDS:
+            self.say(self.progress_line())
+            self.last_report = now
+
+    def keep_if_best(self, agent, validation):
+        """Save agent to best.npz if its validation score beats the best so far."""
+        score, survived, tilt, n = validation
+        if self.best is None or score > self.best:
+            self.best = score
+            agent.save(os.path.join(self.out, "best.npz"),
+                       meta={"episode": self.episode, "validation_survived": survived,
+                             "validation_tilt_deg": tilt})
+        self.say(f"validation at episode {self.episode}: {survived}/{n} survived, tilt {tilt:.1f} deg "
+                 f"(best score {self.best:.2f})")
+
+    def checkpoint_if_due(self, agent, env):
+        if self.episode % self.cfg["checkpoint_every"] == 0:
+            self.save_checkpoint(agent, env)
+
+    def out_of_time(self):
+        limit = self.cfg["max_minutes"]
+        if limit and self.wall > 60 * limit:
+            self.say(f"--max-minutes {limit} reached at episode {self.episode}")
+            return True
+        return False
+
+    def finish(self, agent, env):
+        """The last checkpoint and line: interrupted (130, 143) or done (0)."""
+        self.save_checkpoint(agent, env)
+        if self.stop_requested:
+            self.say(f"interrupted at episode {self.episode}, step {self.total_steps}: saved "
+                     f"{self.checkpoint}; continue with: python train.py --resume {self.out}")
+            return EXIT_SIGINT if self.stop.signal == signal.SIGINT else EXIT_SIGTERM
+        self.say(f"done: {self.episode} episodes, {self.total_steps:,} steps in {clock(self.wall)} "
+                 f"({self.total_steps / max(1e-9, self.wall):.0f} steps/s); saved {self.checkpoint}")
+        return 0
+
+    def diverged(self, error):
+        kept = (f"the last good checkpoint {self.checkpoint} is kept" if os.path.exists(self.checkpoint)
+                else "no checkpoint had been written yet")
+        self.say(f"training diverged: {error}; {kept} (episode {self.episode} was the last logged)")
+        print(f"train.py: error: training diverged: {error}", file=sys.stderr)
+        return EXIT_DIVERGED
+
+    def close(self):
+        self.log_file.close()
+        self.text_log.close()
+        plot_training(self.out)
+
+    # ---- what a checkpoint and a log row hold
+    def save_checkpoint(self, agent, env):
+        """Everything needed to continue bit for bit, in one atomic file."""
+        for net in (agent.actor, agent.critic):
+            if not np.all(np.isfinite(net.theta)):
+                raise Diverged("parameters are not finite")
+        meta = {"config": self.cfg, "episode": self.episode, "total_steps": self.total_steps,
+                "wall": self.wall, "best": self.best, "log": self.rows,
+                "rngs": {k: g.bit_generator.state for k, g in self.rngs.items()},
+                "env_rng": env.np_random.bit_generator.state, "in_episode": self.in_episode}
+        if self.in_episode:
+            meta.update(env_state=env.get_state(), ep=self.ep)   # env_state holds s as well
+        agent.save(self.checkpoint, buffer=True, meta=meta)
+
+    def episode_row(self, crashed, noise_mean):
+        """One row of log.csv; floats as repr, so a resumed run can be compared bit for bit."""
+        ep = self.ep
+        n = max(1, ep["updates"])
+        critic, actor, q = (repr(float(x / n)) for x in ep["losses"])
+        return {"episode": self.episode, "steps": self.total_steps,
+                "return": repr(float(ep["return"])), "length": ep["length"], "crashed": int(crashed),
+                **{f"r_{k}": repr(float(v)) for k, v in ep["terms"].items()},
+                "noise_mean": noise_mean, "critic_loss": critic, "actor_loss": actor, "q_mean": q,
+                "wall_seconds": f"{self.wall:.2f}"}
+
+    def progress_line(self):
+        recent = self.rows[-100:]
+        avg = lambda k: sum(float(r[k]) for r in recent) / max(1, len(recent))
+        rate = (self.total_steps - self.t0_steps) / max(1e-9, time.perf_counter() - self.t0)
+        left = self.wall / max(1, self.episode) * (self.cfg["episodes"] - self.episode)
+        return (f"episode {self.episode:>6}/{self.cfg['episodes']} | steps {self.total_steps:>9,} | "
+                f"return(100) {avg('return'):9.1f} | length(100) {avg('length'):7.1f} | "
+                f"crash {100 * avg('crashed'):5.1f}% | {rate:6.0f} steps/s | "
+                f"{clock(self.wall)} elapsed, ~{clock(left)} left")
+
+
+def plot_training(out):
+    """training.png, the analogue of Fig. 6: return per episode, its moving average, length."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    with open(os.path.join(out, "log.csv")) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    ep = np.array([int(r["episode"]) for r in rows])
+    ret = np.array([float(r["return"]) for r in rows])
+    length = np.array([int(r["length"]) for r in rows])
+    k = min(100, len(ret))
+    avg = np.convolve(ret, np.ones(k) / k, mode="valid")
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    ax1.plot(ep, ret, lw=0.5, alpha=0.5, label="return per episode")
+    ax1.plot(ep[k - 1:], avg, lw=2, label=f"moving average ({k})")
+    ax1.set_ylabel("return")
+    ax1.legend()
+    ax1.set_title("Training (cf. Fig. 6 of the paper)")
+    ax2.plot(ep, length, lw=0.5)
+    ax2.set_xlabel("episode")
+    ax2.set_ylabel("length (steps)")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "training.png"), dpi=100)
+    plt.close(fig)
