@@ -645,47 +645,42 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
             raise AssertionError(f"{p} loaded")
 
 
-def old_layout_forward(vec, sizes, out, s):
-    """The ddpg_numpy-1 layout read by hand: layer by layer a row-major block [b | W] of shape
-    (n_out, 1 + n_in), z = W h + b with h a column; tanh hidden, then the output kind."""
-    h, i = np.asarray(s, float), 0
-    for l, (m, n) in enumerate(zip(sizes[:-1], sizes[1:])):
-        block = np.asarray(vec[i:i + n * (1 + m)], float).reshape(n, 1 + m)
-        i += n * (1 + m)
-        z = block[:, 1:] @ h + block[:, 0]
-        h = np.tanh(z) if l < len(sizes) - 2 or out == "tanh" else z
-    assert i == len(vec)
-    return h
+def to_old_layout(theta, sizes):
+    """This module's flat vector rewritten in the ddpg_numpy-1 layout, by hand: layer by
+    layer a row-major block [b | W] of shape (n_out, 1 + n_in)."""
+    net = MLP(sizes)
+    net.theta[...] = theta
+    blocks = [np.hstack([net.params[f"b{l}"][:, None], net.params[f"W{l}"].T])
+              for l in range(1, len(sizes))]
+    return np.concatenate([b.ravel() for b in blocks])
 
 
-def test_old_format_shipped_model_loads():
-    npz = np.load(evaluate.PRETRAINED)
-    assert str(npz["format"]) == "ddpg_numpy-1"
-    ag = DDPG.load(evaluate.PRETRAINED)
-    assert ag.actor.out == "tanh" and ag.dtype == np.float32 and ag.steps == int(npz["steps"])
-    rng = np.random.default_rng(0)
-    lo, hi = ag.act_low.astype(float), ag.act_high.astype(float)
-    for obs in rng.standard_normal((20, ag.obs_dim)) * npz["obs_scale"] * 2:
-        y = old_layout_forward(npz["actor"], ag.actor.sizes, "tanh", obs / npz["obs_scale"])
-        a = np.clip((lo + hi) / 2 + (hi - lo) / 2 * y, lo, hi)
-        assert np.max(np.abs(ag.act(obs) - a)) < 1e-5
-    # every stored vector, Adam's moments too, is read as the same per-layer W and b
-    A, C = ag.actor.sizes, ag.critic.sizes
-    loaded = {"actor": (ag.actor.theta, A), "actor_targ": (ag.actor_targ.theta, A),
-              "critic": (ag.critic.theta, C), "critic_targ": (ag.critic_targ.theta, C),
-              "actor_opt_m": (ag.actor_opt.m["theta"], A),
-              "actor_opt_v": (ag.actor_opt.v["theta"], A),
-              "critic_opt_m": (ag.critic_opt.m["theta"], C),
-              "critic_opt_v": (ag.critic_opt.v["theta"], C)}
-    for key, (vec, sizes) in loaded.items():
-        view = MLP(sizes, dtype=np.float32)
-        view.theta[...] = vec
-        i, old = 0, npz[key]
-        for l, (m, n) in enumerate(zip(sizes[:-1], sizes[1:]), start=1):
-            block = old[i:i + n * (1 + m)].reshape(n, 1 + m)
-            i += n * (1 + m)
-            assert np.array_equal(view.params[f"W{l}"], block[:, 1:].T), (key, l)
-            assert np.array_equal(view.params[f"b{l}"], block[:, 0]), (key, l)
+def test_a_checkpoint_of_the_earlier_format_loads_as_the_same_agent(tmp_path):
+    rng = np.random.default_rng(8)
+    ag = small_agent(actor_out="tanh", act_low=-1.0, act_high=1.0)
+    fill(ag, 30, rng)
+    for _ in range(3):
+        ag.learn()
+    new = str(tmp_path / "new.npz")
+    ag.save(new, buffer=True)
+    z = dict(np.load(new))
+    sizes = {"actor": ag.actor.sizes, "critic": ag.critic.sizes}
+    for key in ("actor", "critic", "actor_targ", "critic_targ", "actor_opt_m", "actor_opt_v",
+                "critic_opt_m", "critic_opt_v"):
+        z[key] = to_old_layout(z[key], sizes[key.split("_")[0]])
+    z["format"] = np.array("ddpg_numpy-1")
+    old = str(tmp_path / "old.npz")
+    np.savez(old, **z)
+    ag1 = DDPG.load(old)
+    for name in ("actor", "critic", "actor_targ", "critic_targ"):
+        assert np.array_equal(getattr(ag1, name).theta, getattr(ag, name).theta), name
+    assert np.array_equal(ag1.critic_opt.v["theta"], ag.critic_opt.v["theta"])
+    o = rng.standard_normal(3)
+    assert np.array_equal(ag1.act(o), ag.act(o)) and ag1.learn() == ag.learn()
+    z["actor"] = z["actor"][:-1]                       # one parameter short
+    np.savez(old, **z)
+    with pytest.raises(CheckpointError, match="old.npz"):
+        DDPG.load(old)
 
 
 def test_float32_agent():
