@@ -71,6 +71,9 @@ RULES = {   # setting: (test of value v given every setting a, what it must be)
     "warmup": (lambda v, a: v >= 0, "must be >= 0"),
     "curriculum": (lambda v, a: v >= 0, "must be >= 0"),
     "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
+    "update_every": (lambda v, a: v > 0, "must be > 0"),
+    "stop_after": (lambda v, a: v >= 0 and (v == 0 or a.get("eval_every", 1) > 0),
+                   "must be >= 0, and needs --eval-every"),
     "max_minutes": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "checkpoint_every": (lambda v, a: v > 0, "must be > 0"),
     "report_every": (lambda v, a: v > 0, "must be > 0"),
@@ -168,9 +171,9 @@ class Run:
 
     def __init__(self, out, cfg, rngs, stop, reward_terms, rows=(), state=None):
         self.out, self.cfg, self.rngs, self.stop = out, cfg, rngs, stop
-        state = state or {"episode": 0, "total_steps": 0, "wall": 0.0, "best": None}
+        state = state or {"episode": 0, "total_steps": 0, "wall": 0.0, "validations": []}
         self.episode, self.total_steps = state["episode"], state["total_steps"]
-        self.wall, self.best = state["wall"], state["best"]
+        self.wall, self.validations = state["wall"], list(state["validations"])
         self.rows = list(rows)                 # log.csv so far; the checkpoint carries it too
         self.fields = (LOG_FIELDS + [f"r_{k}" for k in reward_terms]
                        + ["noise_mean", "critic_loss", "actor_loss", "q_mean", "wall_seconds"])
@@ -252,16 +255,21 @@ class Run:
             self.say(self.progress_line())
             self.last_report = now
 
-    def keep_if_best(self, agent, validation):
-        """Save agent to best.npz if its validation score beats the best so far."""
-        score, survived, tilt, n = validation
-        if self.best is None or score > self.best:
-            self.best = score
-            agent.save(os.path.join(self.out, "best.npz"),
-                       meta={"episode": self.episode, "validation_survived": survived,
-                             "validation_tilt_deg": tilt})
-        self.say(f"validation at episode {self.episode}: {survived}/{n} survived, tilt {tilt:.1f} deg "
-                 f"(best score {self.best:.2f})")
+    def keep_if_best(self, agent, v):
+        """Save agent to best.npz if its validation v (a dict with "score") beats every
+        earlier one; every validation is kept in self.validations."""
+        v = dict(v, episode=self.episode, steps=self.total_steps, wall=self.wall)
+        if not self.validations or v["score"] > max(u["score"] for u in self.validations):
+            agent.save(os.path.join(self.out, "best.npz"), meta={"validation": v})
+        self.validations.append(v)
+        best = self.best_validation()
+        self.say(f"validation at episode {self.episode}: {v['survived']}/{v['n']} survived, tilt "
+                 f"{v['tilt']:.1f} deg, yaw rate {v['mean_abs_yaw_rate']:.0f} deg/s "
+                 f"(best score {best['score']:.2f}, episode {best['episode']})")
+
+    def best_validation(self):
+        """The first validation with the highest score: the policy in best.npz."""
+        return max(self.validations, key=lambda u: u["score"]) if self.validations else None
 
     def checkpoint_if_due(self, agent, env):
         if self.episode % self.cfg["checkpoint_every"] == 0:
@@ -283,6 +291,12 @@ class Run:
             return EXIT_SIGINT if self.stop.signal == signal.SIGINT else EXIT_SIGTERM
         self.say(f"done: {self.episode} episodes, {self.total_steps:,} steps in {clock(self.wall)} "
                  f"({self.total_steps / max(1e-9, self.wall):.0f} steps/s); saved {self.checkpoint}")
+        best = self.best_validation()
+        if best is not None:
+            self.say(f"kept policy: best.npz from episode {best['episode']}, step {best['steps']:,}, "
+                     f"{clock(best['wall'])} into the run ({best['survived']}/{best['n']} survived, "
+                     f"tilt {best['tilt']:.1f} deg"
+                     f"{', passes the bar' if best['passes'] else ''})")
         return 0
 
     def diverged(self, error):
@@ -304,7 +318,7 @@ class Run:
             if not np.all(np.isfinite(net.theta)):
                 raise Diverged("parameters are not finite")
         meta = {"config": self.cfg, "episode": self.episode, "total_steps": self.total_steps,
-                "wall": self.wall, "best": self.best, "log": self.rows,
+                "wall": self.wall, "validations": self.validations, "log": self.rows,
                 "rngs": {k: g.bit_generator.state for k, g in self.rngs.items()},
                 "env_rng": env.np_random.bit_generator.state, "in_episode": self.in_episode}
         if self.in_episode:

@@ -799,6 +799,47 @@ def test_same_seed_same_log_and_parameters_different_seed_differs(tmp_path):
     assert np.array_equal(pa.critic.theta, pb.critic.theta)
 
 
+def test_update_every_k_decisions_learns_on_every_kth_step_only(tmp_path):
+    updates = {}
+    for k in (1, 3):
+        out = str(tmp_path / f"k{k}")
+        train.main(["--episodes", "3", "--update-every", str(k), "--out", out] + TINY)
+        total = int(read_log(out)[-1]["steps"])
+        updates[k] = (dd.DDPG.load(os.path.join(out, "checkpoint.npz")).steps, total)
+    # learn() at step t (counted from 0) when t % k == 0, once D holds B = 16 transitions
+    for k, (steps, total) in updates.items():
+        assert steps == sum(1 for t in range(total) if t % k == 0 and t + 1 >= 16), (k, steps)
+    assert updates[3][0] < updates[1][0] / 2.5
+
+
+def scripted(score, passes):
+    return {"score": score, "passes": passes, "n": 10, "survived": 10 if passes else 3,
+            "tilt": 2.0, "mean_abs_roll": 1.0, "mean_abs_pitch": 1.0, "mean_abs_yaw_rate": 5.0}
+
+
+def test_stop_rule_waits_for_a_passing_best_and_then_for_its_patience():
+    rule = train.stop_when_it_flies
+    history = [scripted(1.0, False), scripted(5.0, False), scripted(4.0, False), scripted(3.0, False)]
+    assert not rule(history, 2)                         # the best does not pass the bar
+    history += [scripted(9.0, True), scripted(8.0, True)]
+    assert not rule(history, 2)                         # 1 check since the passing best
+    assert rule(history + [scripted(9.0, True)], 2)     # a tie does not beat it: 2 checks
+    assert not rule(history + [scripted(9.5, True)], 2)  # a new best restarts the count
+    assert not rule(history + [scripted(8.0, True)] * 5, 0)   # patience 0: never
+
+
+def test_a_run_stops_once_its_scripted_validation_stops_improving(tmp_path, capsys, monkeypatch):
+    scores = iter([(2.0, False), (9.0, True), (8.5, True), (9.0, True), (7.0, True), (9.9, True)])
+    monkeypatch.setattr(train, "validate", lambda agent, cfg: scripted(*next(scores)))
+    out = str(tmp_path / "run")
+    assert train.main(["--episodes", "40", "--eval-every", "2", "--stop-after", "3",
+                       "--out", out] + TINY) == 0
+    printed = capsys.readouterr().out
+    assert len(read_log(out)) == 10                     # best at episode 4, then 3 checks
+    assert "kept policy: best.npz from episode 4," in printed and "passes the bar" in printed
+    assert DDPG.load(os.path.join(out, "best.npz")).meta["validation"]["episode"] == 4
+
+
 def direct_rollouts(e, controller_for, seeds, options):
     """(time flown, return, eq. (10) return) of each seed's episode, flown by hand."""
     out = []

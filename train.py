@@ -51,7 +51,10 @@ SETTINGS = {
     "noise_switch": (None, None, "episode of the noise switch (default: half the episodes)"),
     "warmup": (0, 5000, "steps of uniformly random actions before the first update"),
     "curriculum": (0, 300, "episodes over which starts move from Table III to Table II"),
+    "update_every": (1, 1, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
+    "stop_after": (0, 0, "end the run once the best validation passes the nominal bar and "
+                         "N more checks have not beaten it (0: never)"),
     # run control: how long and how loudly; these may change on --resume
     "episodes": (2000, 2000, "episodes to train (the paper: 20,000)"),
     "max_minutes": (0.0, 0.0, "stop (and save) after this wall time in minutes (0: no limit)"),
@@ -65,6 +68,7 @@ CHOICES = {"layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
 IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
 VALIDATION_SEEDS = range(50_000, 50_010)  # never the test seeds of evaluate.py
+BAR = {"roll_deg": 5.0, "pitch_deg": 5.0, "yaw_rate_dps": 30.0}   # and every start survives
 
 
 # ---- the training loop (III.B; Algorithm 1 of DDPG)
@@ -76,7 +80,8 @@ def train(cfg, agent, env, run):
         s2, r, terminated, truncated, info = env.step(a)
         run.check_transition(s2, r)                       # never store a non-finite transition
         agent.remember(s, a, r, s2, terminated)           # a time limit is not terminal
-        stats = agent.learn() if run.total_steps >= cfg["warmup"] else None   # eq. (3)-(6)
+        learning = run.total_steps >= cfg["warmup"] and run.total_steps % cfg["update_every"] == 0
+        stats = agent.learn() if learning else None       # eq. (3)-(6), every K-th decision
         s = s2                                            # the easy-to-miss line
         run.after_step(r, info, stats)
         if terminated or truncated:
@@ -84,7 +89,10 @@ def train(cfg, agent, env, run):
             if cfg["eval_every"] and run.episode % cfg["eval_every"] == 0:
                 run.keep_if_best(agent, validate(agent, cfg))   # keep the best, not the last
             run.checkpoint_if_due(agent, env)
-            if run.out_of_time() or run.episode == cfg["episodes"]:
+            if run.out_of_time() or run.episode >= cfg["episodes"]:
+                break
+            if stop_when_it_flies(run.validations, cfg["stop_after"]):
+                run.say(f"validation has not beaten its best for {cfg['stop_after']} checks: stop")
                 break
             s = start_episode(cfg, env, run)
     return run.finish(agent, env)
@@ -114,18 +122,30 @@ def start_episode(cfg, env, run):
 
 
 def validate(agent, cfg):
-    """The deterministic policy on Table III starts of its own seeds ->
-    (score, survived, mean tilt in deg, number of flights)."""
+    """The deterministic policy on Table III starts of its own seeds: a score (survival
+    first, then a level attitude and a small yaw rate), and whether it passes the bar."""
     env = make_env(cfg)
     results = [evaluate.run_episode(env, evaluate.agent_controller(agent), seed, {"init": "test"})
                for seed in VALIDATION_SEEDS]
-    survived = sum(r["survived"] for r in results)
-    tilt = float(np.mean([r["mean_abs_roll"] + r["mean_abs_pitch"] for r in results]))
-    yaw_rate = float(np.mean([r["mean_abs_yaw_rate"] for r in results]))
-    seconds = float(np.mean([r["time"] for r in results]))
-    # survival first, then a level attitude (deg) and a small yaw rate (deg/s)
-    score = survived + seconds / 100.0 - tilt / 10.0 - yaw_rate / 100.0
-    return score, survived, tilt, len(results)
+    v = {"n": len(results), "survived": sum(r["survived"] for r in results)}
+    for key in ("mean_abs_roll", "mean_abs_pitch", "mean_abs_yaw_rate", "time"):
+        v[key] = float(np.mean([r[key] for r in results]))       # deg, deg, deg/s, s
+    v["tilt"] = v["mean_abs_roll"] + v["mean_abs_pitch"]
+    v["score"] = v["survived"] + v["time"] / 100.0 - v["tilt"] / 10.0 - v["mean_abs_yaw_rate"] / 100.0
+    v["passes"] = bool(v["survived"] == v["n"] and v["mean_abs_roll"] < BAR["roll_deg"]
+                       and v["mean_abs_pitch"] < BAR["pitch_deg"]
+                       and v["mean_abs_yaw_rate"] < BAR["yaw_rate_dps"])
+    return v
+
+
+def stop_when_it_flies(validations, patience):
+    """True once the best validation so far passes the bar and the `patience` checks
+    after it have not beaten it: the policy flies and is no longer improving."""
+    if not patience or not validations:
+        return False
+    scores = [v["score"] for v in validations]
+    best = int(np.argmax(scores))                 # the first of equal bests
+    return validations[best]["passes"] and len(validations) - 1 - best >= patience
 
 
 # ---- what a config builds
