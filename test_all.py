@@ -838,6 +838,9 @@ def test_a_run_stops_once_its_scripted_validation_stops_improving(tmp_path, caps
     assert len(read_log(out)) == 10                     # best at episode 4, then 3 checks
     assert "kept policy: best.npz from episode 4," in printed and "passes the bar" in printed
     assert DDPG.load(os.path.join(out, "best.npz")).meta["validation"]["episode"] == 4
+    assert train.main(["--resume", out, "--stop-after", "0", "--episodes", "12"]) == 0
+    assert len(read_log(out)) == 12                     # run control: it may change on resume
+    assert DDPG.load(os.path.join(out, "best.npz")).meta["validation"]["episode"] == 12
 
 
 def direct_rollouts(e, controller_for, seeds, options):

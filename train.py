@@ -53,16 +53,16 @@ SETTINGS = {
     "curriculum": (0, 300, "episodes over which starts move from Table III to Table II"),
     "update_every": (1, 1, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
-    "stop_after": (0, 0, "end the run once the best validation passes the nominal bar and "
-                         "N more checks have not beaten it (0: never)"),
     # run control: how long and how loudly; these may change on --resume
     "episodes": (2000, 2000, "episodes to train (the paper: 20,000)"),
     "max_minutes": (0.0, 0.0, "stop (and save) after this wall time in minutes (0: no limit)"),
     "checkpoint_every": (100, 100, "episodes between checkpoints"),
     "report_every": (10, 10, "episodes between progress lines"),
+    "stop_after": (0, 0, "end the run once the best validation passes the nominal bar and "
+                         "N more checks have not beaten it (0: never)"),
 }
 PRESETS = {"paper": 0, "improved": 1}        # which column of SETTINGS
-RUN_CONTROL = ("episodes", "max_minutes", "checkpoint_every", "report_every")
+RUN_CONTROL = ("episodes", "max_minutes", "checkpoint_every", "report_every", "stop_after")
 CHOICES = {"layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
            "actor_out": ("clip", "tanh", "sigmoid"), "dtype": ("float32", "float64")}
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
