@@ -1,4 +1,4 @@
-"""Where the time goes: python bench.py [--json FILE] [--steps N]
+"""Where the time goes: python bench.py [--json FILE] [--steps N] [--decisions N]
 
 Medians over repeated timings after a warm-up, on the machine it runs on:
 1. raw MuJoCo steps of quad.xml, with and without rangefinders;
@@ -6,7 +6,10 @@ Medians over repeated timings after a warm-up, on the machine it runs on:
 3. DDPG.learn() at batch 128 with the paper's sizes, float64 and float32, beside the
    floor of the same matrix products and tanh calls timed alone; DDPG.act();
 4. end-to-end training steps per second (the loop of train.py, timed per part);
-5. the share of env, act, learn and the rest in (4).
+5. the share of env, act, learn and the rest in (4);
+6. the floor of an improved-preset run: per decision one QuadEnv.step() and one act() of
+   that preset, and learn() (its sizes and batch) once every --update-every decisions;
+   times the decisions a run needs (--decisions).
 """
 import os
 
@@ -49,13 +52,15 @@ def physics_us(with_ranges):
     return median_us(lambda: mujoco.mj_step(m, d), 2000)
 
 
-def env_step_us():
-    """Microseconds per QuadEnv.step() with uniform random rotor commands, resets included."""
-    e, rng = quadenv.QuadEnv(), np.random.default_rng(0)
+def env_step_us(e=None):
+    """Microseconds per QuadEnv.step() (the paper's by default) with uniform random actions
+    in its box, resets included."""
+    e, rng = e or quadenv.QuadEnv(), np.random.default_rng(0)
     e.reset(seed=0)
+    low, high = e.action_space.low, e.action_space.high
 
     def step():
-        _, _, term, trunc, _ = e.step(rng.uniform(0.0, 1.0, 4))
+        _, _, term, trunc, _ = e.step(rng.uniform(low, high))
         if term or trunc:
             e.reset()
     return median_us(step, 2000)
@@ -81,17 +86,29 @@ def floor_calls(dt):
     return calls
 
 
-def agent_us(dtype):
-    """(learn us, floor us, act us) for the paper's sizes in dtype."""
-    agent, rng = dd.DDPG(S, A, seed=0, dtype=dtype), np.random.default_rng(1)
-    for _ in range(2 * B):
-        agent.remember(rng.standard_normal(S), rng.uniform(0, 1, A), rng.standard_normal(),
-                       rng.standard_normal(S), rng.random() < 0.05)
-    obs = rng.standard_normal(S)
+def agent_us(dtype, obs_dim=S, batch_size=B, floor=True):
+    """(learn us, floor us or None, act us) at the paper's sizes (or obs_dim, batch_size)."""
+    agent = dd.DDPG(obs_dim, A, seed=0, dtype=dtype, batch_size=batch_size)
+    rng = np.random.default_rng(1)
+    for _ in range(2 * batch_size):
+        agent.remember(rng.standard_normal(obs_dim), rng.uniform(0, 1, A), rng.standard_normal(),
+                       rng.standard_normal(obs_dim), rng.random() < 0.05)
+    obs = rng.standard_normal(obs_dim)
     learn = median_us(agent.learn, 200)
-    floor = sum(median_us(c, 300, 5) for c in floor_calls(dtype))
+    products = sum(median_us(c, 300, 5) for c in floor_calls(dtype)) if floor else None
     act = median_us(lambda: agent.act(obs, 0.5, 0.3, rng), 3000)
-    return learn, floor, act
+    return learn, products, act
+
+
+def improved_run_floor(decisions):
+    """Section 6: (env us, act us, learn us, K, seconds) for `decisions` decisions of the
+    improved preset, with nothing else (no validation, no Python of the loop)."""
+    cfg = dict(train.IMPROVED, reward="improved")
+    env = train.make_env(cfg)
+    env_us = env_step_us(env)
+    learn, _, act = agent_us(cfg["dtype"], env.obs_dim, cfg["batch_size"], floor=False)
+    k = cfg["update_every"]
+    return env_us, act, learn, k, decisions * (env_us + act + learn / k) / 1e6
 
 
 def training_loop(steps, dtype="float32"):
@@ -129,6 +146,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", help="also write the numbers to this file")
     p.add_argument("--steps", type=int, default=20_000, help="training steps timed in (4)")
+    p.add_argument("--decisions", type=int, default=300_000,
+                   help="decisions of an improved run, for its floor in (6)")
     args = p.parse_args(argv)
     raw, bare = physics_us(True), physics_us(False)
     env_us = env_step_us()
@@ -139,6 +158,9 @@ def main(argv=None):
         r.update({f"learn_us_{dtype}": learn, f"floor_us_{dtype}": floor,
                   f"learn_over_floor_{dtype}": learn / floor, f"act_us_{dtype}": act})
     r["train_steps_per_s"], r["train_shares"] = training_loop(args.steps)
+    env6, act6, learn6, k, floor_s = improved_run_floor(args.decisions)
+    r.update(improved_env_step_us=env6, improved_act_us=act6, improved_learn_us=learn6,
+             improved_update_every=k, improved_floor_s=floor_s, decisions=args.decisions)
     rows = [("1. mj_step, 14 rangefinders", f"{raw:.1f} us", f"{1e6 / raw:,.0f} /s"),
             ("1. mj_step, no rangefinders", f"{bare:.1f} us", f"{1e6 / bare:,.0f} /s"),
             ("2. QuadEnv.step(), random", f"{env_us:.1f} us", f"{env_us / raw:.2f} x raw"),
@@ -148,7 +170,11 @@ def main(argv=None):
              f"{r['learn_over_floor_float32']:.2f} x floor {r['floor_us_float32']:.0f} us"),
             ("3. act() float32", f"{r['act_us_float32']:.1f} us", ""),
             (f"4. training, float32, {args.steps} steps", f"{r['train_steps_per_s']:,.0f} steps/s", ""),
-            ("5. shares", ", ".join(f"{k} {v:.0%}" for k, v in r["train_shares"].items()), "")]
+            ("5. shares", ", ".join(f"{k} {v:.0%}" for k, v in r["train_shares"].items()), ""),
+            ("6. improved: env, act, learn", f"{env6:.0f}, {act6:.0f}, {learn6:.0f} us",
+             f"learn every {k} decisions"),
+            (f"6. floor of {args.decisions:,} decisions", f"{floor_s / 60:.1f} min",
+             f"{args.decisions / floor_s:,.0f} decisions/s")]
     for name, a, b in rows:
         print(f"{name:<36}{a:>18}  {b}")
     if args.json:

@@ -333,6 +333,11 @@ class DDPG:
     def load(cls, path):
         """An agent that acts and learns exactly as the saved one; CheckpointError if not.
         Reads this FORMAT and OLD_FORMAT (whose flat vectors are converted)."""
+        if not os.path.isfile(path):
+            raise CheckpointError(f"{path}: no such file")
+        if not zipfile.is_zipfile(path):   # an .npz is a zip archive; np.load would talk of pickles
+            raise CheckpointError(f"{path}: not a checkpoint of this project (not a whole .npz "
+                                  "archive: another kind of file, or a damaged one)")
         try:
             with np.load(path, allow_pickle=False) as npz:
                 z = {k: npz[k] for k in npz.files}
@@ -341,8 +346,8 @@ class DDPG:
             raise CheckpointError(f"{path}: unreadable ({type(e).__name__}: {e})") from None
         fmt = str(z.get("format", ""))
         if fmt not in (FORMAT, OLD_FORMAT):
-            raise CheckpointError(f"{path}: not a {FORMAT} or {OLD_FORMAT} checkpoint "
-                                  "(no matching 'format' key)")
+            raise CheckpointError(f"{path}: not a checkpoint of this project (no '{FORMAT}' "
+                                  f"or '{OLD_FORMAT}' format key)")
         try:
             config = json.loads(str(z["config"]))
             agent = cls(**config, obs_scale=z["obs_scale"])

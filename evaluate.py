@@ -308,11 +308,14 @@ def savefig(fig, out, name):
     return path
 
 
+def has_display():
+    """False on Linux without an X or Wayland display (elsewhere the window system decides)."""
+    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY")
+                                                        or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def play_in_viewer(make, env, scenario, name):
     """Fly episode after episode in MuJoCo's interactive viewer, in real time, rays shown."""
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                 or os.environ.get("WAYLAND_DISPLAY")):
-        runs.fail("--viewer needs a display, and none was found (DISPLAY is not set)")
     import time
     import mujoco
     import mujoco.viewer
@@ -394,6 +397,9 @@ def parse_args(argv=None):
     if bad or not names:
         runs.fail(f"argument --controller: unknown {bad[0] if bad else ''!r} (choose from {', '.join(CONTROLLERS)})")
     runs.check({"episodes": args.episodes, "max_steps": args.max_steps})
+    for flag in ("viewer", "show"):     # found before any work, not after it
+        if getattr(args, flag) and not has_display():
+            runs.fail(f"--{flag} needs a display, and none was found (DISPLAY is not set)")
     args.names = names
     args.episodes = args.episodes or EPISODES[args.scenario]
     return args

@@ -204,6 +204,9 @@ class Run:
         self.log_file.flush()
         self.text_log = open(os.path.join(self.out, "train.log"), "a")
         self.say(banner)
+        if self.total_steps < self.cfg["warmup"]:
+            self.say(f"steps 0 to {self.cfg['warmup']:,} act uniformly at random and learn nothing "
+                     "(--warmup)")
         self.t0, self.t0_steps = time.perf_counter(), self.total_steps
         self.last_report, self.wall0 = self.t0, self.wall - self.t0
 
@@ -291,6 +294,9 @@ class Run:
             return EXIT_SIGINT if self.stop.signal == signal.SIGINT else EXIT_SIGTERM
         self.say(f"done: {self.episode} episodes, {self.total_steps:,} steps in {clock(self.wall)} "
                  f"({self.total_steps / max(1e-9, self.wall):.0f} steps/s); saved {self.checkpoint}")
+        if self.total_steps < self.cfg["warmup"]:
+            self.say(f"the run ended inside the warm-up ({self.total_steps:,} of "
+                     f"{self.cfg['warmup']:,} steps): nothing was learned; train for more episodes")
         best = self.best_validation()
         if best is not None:
             self.say(f"kept policy: best.npz from episode {best['episode']}, step {best['steps']:,}, "

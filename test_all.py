@@ -643,6 +643,9 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
             assert p in str(e) and "\n" not in str(e) and isinstance(e, ValueError)
         else:
             raise AssertionError(f"{p} loaded")
+    for p in ("text", "array.npy", "foreign.npz"):     # a file of another kind is named so
+        with pytest.raises(CheckpointError, match="not a checkpoint of this project"):
+            DDPG.load(str(tmp_path / p))
 
 
 def to_old_layout(theta, sizes):
@@ -810,6 +813,14 @@ def test_update_every_k_decisions_learns_on_every_kth_step_only(tmp_path):
     for k, (steps, total) in updates.items():
         assert steps == sum(1 for t in range(total) if t % k == 0 and t + 1 >= 16), (k, steps)
     assert updates[3][0] < updates[1][0] / 2.5
+
+
+def test_a_run_inside_its_warm_up_says_so_at_the_start_and_the_end(tmp_path, capsys):
+    assert train.main(["--episodes", "2", "--warmup", "1000", "--out", str(tmp_path / "w")]
+                      + TINY) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "learn nothing" in lines[1] and "ended inside the warm-up (120 of 1,000" in lines[-1]
+    assert dd.DDPG.load(str(tmp_path / "w" / "checkpoint.npz")).steps == 0
 
 
 def scripted(score, passes):
@@ -1067,7 +1078,8 @@ def test_bad_checkpoints_give_one_line_and_status_2(tmp_path, capsys):
     b_agent = dd.DDPG(25, 4)                      # a layout-B agent (25 inputs) ...
     b_agent.env_kwargs = QuadEnv(layout="a").kwargs()   # ... that claims layout A (29)
     b_agent.save(str(tmp_path / "layout_b.npz"))
-    paths = [str(tmp_path / "missing.npz"), str(other), str(tmp_path / "layout_b.npz")]
+    paths = [str(tmp_path / "missing.npz"), str(other), str(tmp_path / "layout_b.npz"),
+             os.path.join(out, "config.json")]
     for name, data in cases.items():
         if data is not None:
             (tmp_path / name).write_bytes(data)
@@ -1077,6 +1089,7 @@ def test_bad_checkpoints_give_one_line_and_status_2(tmp_path, capsys):
         assert evaluate.main(["--checkpoint", path, "--no-figures", "--episodes", "1"]) == 2
         lines = capsys.readouterr().err.strip().splitlines()
         assert len(lines) == 1 and os.path.basename(path) in lines[0], lines
+        assert "pickle" not in lines[0]
     # resuming from another layout's checkpoint, or a broken one, is refused; files stay
     log_before = open(os.path.join(out, "log.csv")).read()
     meta = dd.DDPG.load(good).meta
@@ -1230,12 +1243,13 @@ def test_gymnasium_missing_gives_the_install_hint(monkeypatch):
         quadenv.make_gymnasium_env()
 
 
-def test_viewer_without_display_says_so_and_exits_2(capsys, monkeypatch):
+def test_viewer_or_show_without_display_says_so_and_exits_2(capsys, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    assert evaluate.main(["--viewer", "--controller", "pd"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "display" in err[0]
+    for flag in ("--viewer", "--show"):
+        assert evaluate.main([flag, "--controller", "pd"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and flag in err[0] and "display" in err[0]
 
 
 def test_gif_without_opengl_says_so_in_one_line(tmp_path):
