@@ -71,6 +71,7 @@ RULES = {   # setting: (test of value v given every setting a, what it must be)
     "warmup": (lambda v, a: v >= 0, "must be >= 0"),
     "curriculum": (lambda v, a: v >= 0, "must be >= 0"),
     "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
+    "eval_starts": (lambda v, a: v > 0, "must be > 0"),
     "update_every": (lambda v, a: v > 0, "must be > 0"),
     "stop_after": (lambda v, a: v >= 0 and (v == 0 or a.get("eval_every", 1) > 0),
                    "must be >= 0, and needs --eval-every"),

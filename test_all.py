@@ -1036,6 +1036,19 @@ def test_damaged_run_folders_are_repaired_from_the_checkpoint(tmp_path):
         assert cfg["episodes"] == 6 and cfg["noise_switch"] == 3, name
 
 
+def test_a_run_recorded_before_a_setting_existed_resumes_with_its_paper_value(tmp_path):
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    train.main(["--episodes", "4", "--eval-every", "2", "--noise-switch", "2", "--out", a] + TINY)
+    train.main(["--episodes", "2", "--eval-every", "2", "--noise-switch", "2", "--out", b] + TINY)
+    path = os.path.join(b, "checkpoint.npz")
+    agent = DDPG.load(path)
+    for newer in ("eval_starts", "update_every", "stop_after"):
+        del agent.meta["config"][newer]
+    agent.save(path, buffer=True)
+    assert train.main(["--resume", b, "--episodes", "4"]) == 0
+    assert without_wall(read_log(b)) == without_wall(read_log(a))
+
+
 def test_resume_without_a_checkpoint_gives_one_line(tmp_path, capsys):
     out = str(tmp_path / "run")
     train.main(["--episodes", "2", "--out", out] + TINY)

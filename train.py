@@ -53,6 +53,7 @@ SETTINGS = {
     "curriculum": (0, 300, "episodes over which starts move from Table III to Table II"),
     "update_every": (1, 1, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
+    "eval_starts": (10, 10, "Table III starts of each validation (seeds 50000 on)"),
     # run control: how long and how loudly; these may change on --resume
     "episodes": (2000, 2000, "episodes to train (the paper: 20,000)"),
     "max_minutes": (0.0, 0.0, "stop (and save) after this wall time in minutes (0: no limit)"),
@@ -67,7 +68,7 @@ CHOICES = {"layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
            "actor_out": ("clip", "tanh", "sigmoid"), "dtype": ("float32", "float64")}
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
 IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
-VALIDATION_SEEDS = range(50_000, 50_010)  # never the test seeds of evaluate.py
+VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
 BAR = {"roll_deg": 5.0, "pitch_deg": 5.0, "yaw_rate_dps": 30.0}   # and every start survives
 
 
@@ -126,7 +127,7 @@ def validate(agent, cfg):
     first, then a level attitude and a small yaw rate), and whether it passes the bar."""
     env = make_env(cfg)
     results = [evaluate.run_episode(env, evaluate.agent_controller(agent), seed, {"init": "test"})
-               for seed in VALIDATION_SEEDS]
+               for seed in range(VALIDATION_SEED, VALIDATION_SEED + cfg["eval_starts"])]
     v = {"n": len(results), "survived": sum(r["survived"] for r in results)}
     for key in ("mean_abs_roll", "mean_abs_pitch", "mean_abs_yaw_rate", "time"):
         v[key] = float(np.mean([r[key] for r in results]))       # deg, deg, deg/s, s
@@ -211,6 +212,7 @@ def new_config(given):
 def resumed_config(cfg, given):
     """A run's recorded config with the run-control flags given; any other setting that
     differs from the run's is refused, never silently ignored."""
+    cfg = {**PAPER, **cfg}   # a setting newer than the run: its paper value, which acts as before
     for name, value in given.items():
         if name not in RUN_CONTROL and value != cfg[name]:
             runs.fail(f"--{name.replace('_', '-')} cannot change when resuming (this run has "
