@@ -38,7 +38,7 @@ SETTINGS = {
     "actor_out": ("clip", "tanh", "actor output: clip (linear, clipped: Fig. 4), tanh or sigmoid"),
     "hidden": (",".join(map(str, dd.HIDDEN)),) * 2 + ("hidden layer sizes (Table I)",),
     "buffer_size": (dd.BUFFER_SIZE, 200_000, "replay buffer capacity |D| (Table I)"),
-    "batch_size": (dd.BATCH_SIZE, dd.BATCH_SIZE, "minibatch B (Table I)"),
+    "batch_size": (dd.BATCH_SIZE, 256, "minibatch B (Table I)"),
     "actor_lr": (dd.ACTOR_LR, 1e-4, "actor Adam step size (Table I)"),
     "critic_lr": (dd.CRITIC_LR, 1e-3, "critic Adam step size (Table I)"),
     "gamma": (dd.GAMMA, dd.GAMMA, "discount, eq. (3) (Table I)"),
@@ -51,7 +51,7 @@ SETTINGS = {
     "noise_switch": (None, None, "episode of the noise switch (default: half the episodes)"),
     "warmup": (0, 5000, "steps of uniformly random actions before the first update"),
     "curriculum": (0, 300, "episodes over which starts move from Table III to Table II"),
-    "update_every": (1, 1, "one learn() every K decisions (1: every decision, as the paper)"),
+    "update_every": (1, 2, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
     "eval_starts": (10, 10, "Table III starts of each validation (seeds 50000 on)"),
     # run control: how long and how loudly; these may change on --resume
@@ -59,7 +59,7 @@ SETTINGS = {
     "max_minutes": (0.0, 0.0, "stop (and save) after this wall time in minutes (0: no limit)"),
     "checkpoint_every": (100, 100, "episodes between checkpoints"),
     "report_every": (10, 10, "episodes between progress lines"),
-    "stop_after": (0, 0, "end the run once the best validation passes the nominal bar and "
+    "stop_after": (0, 6, "end the run once the best validation passes the nominal bar and "
                          "N more checks have not beaten it (0: never)"),
 }
 PRESETS = {"paper": 0, "improved": 1}        # which column of SETTINGS
