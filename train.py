@@ -59,7 +59,7 @@ SETTINGS = {
     "max_minutes": (0.0, 0.0, "stop (and save) after this wall time in minutes (0: no limit)"),
     "checkpoint_every": (100, 100, "episodes between checkpoints"),
     "report_every": (10, 10, "episodes between progress lines"),
-    "stop_after": (0, 6, "end the run once the best validation passes the nominal bar and "
+    "stop_after": (0, 8, "end the run once the best validation passes the nominal bar and "
                          "N more checks have not beaten it (0: never)"),
 }
 PRESETS = {"paper": 0, "improved": 1}        # which column of SETTINGS
