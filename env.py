@@ -334,18 +334,20 @@ class QuadEnv:
         # the command around hover, for the improved reward and the prev_action memory
         u = (self.data.ctrl - HOVER_COMMAND) / HOVER_AUTHORITY if self._uses_u else self._u_prev
         collided = unstable = False
-        paper_reward = 0.0
-        for _ in range(self.action_repeat):
+        paper_reward = 0.0   # eq. (10) summed over the 0.01 s steps of this decision
+        for k in range(self.action_repeat):
             unstable = not self._advance()
             collided = unstable or self.data.ncon > 0 or not inside_room(self.data.qpos)
-            paper_reward += self._paper_reward(collided, unstable)   # eq. (10) per 0.01 s
             if collided:
                 break
+            if k < self.action_repeat - 1:
+                paper_reward += self._paper_reward_inside()   # a step inside the decision
         self.t += 1
         # a diverged state is never returned: keep the last good reading
         obs = self._last_obs if unstable else self._observation(u)
         info = self._info(obs, u, collided, unstable)
-        info["paper_reward"] = paper_reward
+        info["paper_reward"] = paper_reward + sum(paper_reward_terms(   # ... and the state reached
+            info["roll"], info["pitch"], info["ranges"], collided, COLLISION_PENALTY).values())
         reward = sum(info["reward_terms"].values())  # eq. (10) = (7) + (8) + (9), or the improved terms
         terminated = collided
         truncated = self.t * self.action_repeat >= self.max_steps and not terminated
@@ -370,15 +372,12 @@ class QuadEnv:
         v = d.qvel
         return bool(v @ v < 1e12)  # False for NaN too
 
-    def _paper_reward(self, collided, unstable):
-        """eq. (10) of the state just reached, with the paper's penalty of 5000, whatever reward
-        this environment trains on: the common yardstick of every controller."""
-        if unstable:   # the physics holds NaN: score where it last was
-            R, ranges = self._last_obs[:9], self._last_obs[15:15 + self.n_ranges]
-        else:
-            R, ranges = self.data.xmat[self._body], readings_to_ranges(self.data.sensordata[self._ranges])
-        roll, pitch, _ = euler_zyx(R)
-        return sum(paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY).values())
+    def _paper_reward_inside(self):
+        """eq. (10) of a physics step inside a decision (no contact there): info["paper_reward"],
+        the yardstick of every controller whatever reward it trains on, sums these."""
+        roll, pitch, _ = euler_zyx(self.data.xmat[self._body])
+        ranges = readings_to_ranges(self.data.sensordata[self._ranges])
+        return orientation_reward(roll, pitch) + range_reward(ranges)   # eq. (7) + (8)
 
     def _observation(self, u):
         """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A, SI units; then extras.
