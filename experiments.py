@@ -16,6 +16,8 @@ import subprocess
 import sys
 import time
 
+import numpy as np
+
 import runs
 
 if __name__ == "__main__":
@@ -23,13 +25,15 @@ if __name__ == "__main__":
 import ddpg_numpy as dd
 import env as quadenv
 import evaluate
+import train
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 IMPROVED = ["--preset", "improved"]
-# name: (train.py flags, seeds, what it asks). Each ablation is the improved preset with one
+# name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is the improved preset with one
 # thing put back as the paper had it (README, "Departures"); "last instead of best" needs no
 # run of its own: every run's last checkpoint is evaluated beside its best.
 EXPERIMENTS = {
+    "baselines": (None, (), "the random controller and the PD on the same starts: no training"),
     "smoke": (IMPROVED + ["--episodes", "3", "--max-steps", "60", "--buffer-size", "300",
                           "--batch-size", "16", "--hidden", "16,16", "--warmup", "50",
                           "--eval-every", "1", "--eval-starts", "1"], (0, 1),
@@ -54,6 +58,14 @@ EXPERIMENTS = {
 RUNS_DIR = os.path.join("runs", "experiments")   # one folder a run: runs/experiments/NAME/seedN
 RESULTS_DIR = "results"                          # one small JSON an experiment
 PROGRESS_EVERY = 30                              # s between the lines of every active run
+
+
+def say(line):
+    """print(), and when the reader of the output has left (| head), go on without it."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        sys.stdout = open(os.devnull, "w")
 
 
 def run_folder(runs_dir, name, seed):
@@ -86,7 +98,7 @@ def run_missing(name, seeds, jobs, runs_dir):
             if time.monotonic() - shown > PROGRESS_EVERY:   # every run's state, a line each
                 shown = time.monotonic()
                 for seed in active:
-                    print(f"  {name} seed {seed}: {last_line(run_folder(runs_dir, name, seed))}", flush=True)
+                    say(f"  {name} seed {seed}: {last_line(run_folder(runs_dir, name, seed))}")
             while pending and len(active) < jobs:
                 seed = pending.pop(0)
                 out = run_folder(runs_dir, name, seed)
@@ -102,8 +114,8 @@ def run_missing(name, seeds, jobs, runs_dir):
                 if proc.returncode == 0:
                     runs.write_json(os.path.join(out, "finished.json"), {"command": EXPERIMENTS[name][0]})
                 status = status or proc.returncode
-                print(f"{name} seed {seed}: {'finished' if proc.returncode == 0 else f'status {proc.returncode}'}"
-                      f" ({last_line(out)})", flush=True)
+                say(f"{name} seed {seed}: {'finished' if proc.returncode == 0 else f'status {proc.returncode}'}"
+                    f" ({last_line(out)})")
     except KeyboardInterrupt:    # Ctrl-C reached every train.py too: each saves and stops
         for proc in active.values():
             proc.wait()
@@ -143,22 +155,224 @@ def evaluate_run(out):
     return result
 
 
-def report(results_dir):
-    """The table of every experiment in results_dir, as markdown: one row each."""
-    lines = ["| experiment | seeds | Table III survived (best) | wall contact-free (best) | "
-             "Table III survived (last) | minutes |", "| --- | --- | --- | --- | --- | --- |"]
-    for name in EXPERIMENTS:
-        path = os.path.join(results_dir, f"{name}.json")
-        if not os.path.isfile(path):
-            continue
-        seeds = json.load(open(path))["seeds"]
-        cell = lambda kept, scenario: ", ".join(
-            f"{s[kept][scenario]['survived']}/{s[kept][scenario]['episodes']}" if kept in s else "-"
-            for s in seeds)
-        minutes = ", ".join(f"{s['wall_minutes']:.1f}" for s in seeds)
-        lines.append(f"| {name} | {len(seeds)} | {cell('best', 'test')} | {cell('best', 'wall')} | "
-                     f"{cell('last', 'test')} | {minutes} |")
-    return "\n".join(lines)
+# ---- the report: the README's tables and figures, from results/ alone
+BASELINES = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "the hand-written cascade PD"}
+RESULT_ROWS = ("paper", "improved", "robust", "layout-b")     # the README's results table
+DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "Departures")
+    "paper-reward": "the reward of eq. (10), collision -5000",
+    "100hz": "a decision every 0.01 s",
+    "clipped-output": "rotor commands in [0, 1], clipped output, noise N(0.5, 0.3)",
+    "paper-lr": "learning rates 0.001 (actor), 0.002 (critic)",
+    "no-memory": "the paper's 29 inputs, no memory",
+    "no-curriculum": "Table II starts from the first episode",
+    "buffer-50k": "a 50,000 replay buffer",
+    "last": "the last policy instead of the best (the improved runs)",
+}
+CHANGES = {**DEPARTURES, "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
+           "robust": "the robust preset: a randomised world, 128-wide layers"}
+WALL_BAR = 45    # of the 50 wall flights contact-free, with train.BAR on Table III: "passes the bar"
+
+
+def read_results(results_dir):
+    """{name: its results file} for every experiment that has one."""
+    return {n: json.load(open(os.path.join(results_dir, f"{n}.json"))) for n in EXPERIMENTS
+            if os.path.isfile(os.path.join(results_dir, f"{n}.json"))}
+
+
+def kept(name):
+    """Which checkpoint a row of the tables reports: the paper keeps its last policy, every
+    other experiment the best of its validations."""
+    return "last" if name in ("paper", "last") else "best"
+
+
+def source(name):
+    """The results file a row of the tables reads."""
+    return "baselines" if name in BASELINES else "improved" if name == "last" else name
+
+
+def flights(results, name, scenario):
+    """[summary of evaluate.py's flights] of each seed (or of the one baseline controller)."""
+    result = results[source(name)]
+    if "controllers" in result:
+        return [result["controllers"][name][scenario]]
+    return [s[kept(name)][scenario] for s in result["seeds"]]
+
+
+def spread(values, fmt="{:.1f}"):
+    """A mean with the seeds' range, '2.6 (1.7 to 3.8)'; one value when they all agree."""
+    low, high = fmt.format(min(values)), fmt.format(max(values))
+    return low if low == high else f"{fmt.format(np.mean(values))} ({low} to {high})"
+
+
+def counts(summaries):
+    """Survivors of each seed: '10, 10, 9 of 10'."""
+    return f"{', '.join(str(s['survived']) for s in summaries)} of {summaries[0]['episodes']}"
+
+
+def passes_bar(test, wall):
+    return (test["survived"] == test["episodes"] and test["mean_abs_roll_deg"] < train.BAR["roll_deg"]
+            and test["mean_abs_pitch_deg"] < train.BAR["pitch_deg"]
+            and test["mean_abs_yaw_rate_dps"] < train.BAR["yaw_rate_dps"] and wall["survived"] >= WALL_BAR)
+
+
+def row_cells(results, name):
+    """The measured cells of one row: Table III (survived, tilt, yaw rate, eq. (10) return,
+    speed), the wall scenario, the run's minutes and how many seeds pass the bar."""
+    result = results[source(name)]
+    test, wall = flights(results, name, "test"), flights(results, name, "wall")
+    trained = "seeds" in result
+    return {"seeds": str(len(result["seeds"])) if trained else "-",
+            "survived": counts(test),
+            "tilt": spread([t["mean_abs_roll_deg"] + t["mean_abs_pitch_deg"] for t in test]),
+            "yaw": spread([t["mean_abs_yaw_rate_dps"] for t in test], "{:.0f}"),
+            "return": spread([t["mean_paper_return"] for t in test], "{:,.0f}"),
+            "speed": spread([t["mean_speed"] for t in test], "{:.2f}"),
+            "wall": counts(wall),
+            "minutes": spread([s["wall_minutes"] for s in result["seeds"]]) if trained else "-",
+            "bar": f"{sum(passes_bar(t, w) for t, w in zip(test, wall))} of {len(test)}"}
+
+
+def markdown(header, rows):
+    return "\n".join(["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+                     + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def results_table(results, names=(*BASELINES, *RESULT_ROWS)):
+    """Controllers on the 10 Table III and 50 wall starts: the baselines, then each trained
+    experiment's kept policies, a mean over seeds with their range."""
+    header = ["controller", "seeds", "Table III survived", "tilt (deg)", "yaw rate (deg/s)",
+              "eq. (10) return", "speed (m/s)", "wall contact-free", "run (min)"]
+    rows = []
+    for name in [n for n in names if source(n) in results]:
+        c = row_cells(results, name)
+        label = f"{name}: {BASELINES[name]}" if name in BASELINES else \
+            f"`{name}`{' (last policy, as the paper)' if kept(name) == 'last' else ''}"
+        rows.append([label, c["seeds"], c["survived"], c["tilt"], c["yaw"], c["return"], c["speed"],
+                     c["wall"], c["minutes"]])
+    return markdown(header, rows)
+
+
+def departure_rows(results, names):
+    rows = []
+    for name in names:
+        if source(name) in results:
+            c = row_cells(results, name)
+            what = "nothing: the improved preset" if name == "improved" else CHANGES[name]
+            rows.append([what, f"`{name}`", c["seeds"], c["survived"], c["tilt"], c["yaw"], c["wall"],
+                         c["minutes"], c["bar"]])
+    return rows
+
+
+DEPARTURE_HEADER = ["change from the improved preset", "experiment", "seeds", "Table III survived",
+                    "tilt (deg)", "yaw rate (deg/s)", "wall contact-free", "run (min)", "passes the bar"]
+
+
+def departures_table(results):
+    """The improved preset, then each ablation: what putting one setting back costs."""
+    return markdown(DEPARTURE_HEADER, departure_rows(results, ["improved", *DEPARTURES]))
+
+
+def exercise_table(results, name):
+    """An exercise's answer: the improved preset beside one experiment."""
+    return markdown(DEPARTURE_HEADER, departure_rows(results, ["improved", name]))
+
+
+def report_tables(results):
+    """(title, markdown) of every table the README and the walkthrough hold."""
+    tables = [("results", results_table(results)), ("departures", departures_table(results))]
+    if "paper" in results:
+        tables.append(("exercise: paper", results_table(results, ("random", "paper", "improved"))))
+    return tables + [(f"exercise: {n}", exercise_table(results, n)) for n in CHANGES if source(n) in results]
+
+
+def curve(result, key, x_key, grid):
+    """Each seed's validation `key` against `x_key`, interpolated on the grid (NaN beyond its
+    run): an array (seeds, len(grid))."""
+    out = np.full((len(result["seeds"]), len(grid)), np.nan)
+    for i, s in enumerate(result["seeds"]):
+        v = s["validations"]
+        x, y = np.array([u[x_key] for u in v], float), np.array([u[key] for u in v], float)
+        if x_key == "wall":
+            x = x / 60.0                                   # s -> min
+        inside = (grid >= x[0]) & (grid <= x[-1]) if len(x) else np.zeros(len(grid), bool)
+        if len(x):
+            out[i, inside] = np.interp(grid[inside], x, y)
+    return out
+
+
+def draw_curves(ax, results, names, key, x_key, colors):
+    """The mean over seeds of one validation quantity, their range shaded."""
+    last = max(max((u["steps"] if x_key == "steps" else u["wall"] / 60) for u in s["validations"])
+               for n in names for s in results[n]["seeds"] if s["validations"])
+    grid = np.linspace(0, last, 300)
+    for name in names:
+        ys = curve(results[name], key, x_key, grid)
+        seen = ~np.all(np.isnan(ys), axis=0)             # steps some seed's run reached
+        ys, x = ys[:, seen], grid[seen]
+        ax.plot(x, np.nanmean(ys, 0), color=colors[name], lw=1.5,
+                label=f"{name} ({len(results[name]['seeds'])} seeds)")
+        ax.fill_between(x, np.nanmin(ys, 0), np.nanmax(ys, 0), color=colors[name], alpha=0.2, lw=0)
+
+
+def save_report_figures(results, out):
+    """learning_curves.png (the presets and layout B) and ablations.png (each departure put
+    back, against the improved preset); returns their paths."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    trained = [n for n in EXPERIMENTS if n in results and EXPERIMENTS[n][0] is not None
+               and any(s["validations"] for s in results[n]["seeds"])]
+    colors = {n: plt.cm.tab20(i % 20) for i, n in enumerate(trained)}
+    paths = []
+    names = [n for n in RESULT_ROWS if n in trained]
+    fig, axes = plt.subplots(2, 2, figsize=(13, 8), squeeze=False)
+    for row, (key, label) in enumerate((("survived", "validation: Table III starts survived (of 10)"),
+                                        ("paper_return", "validation: eq. (10) return per flight"))):
+        for col, (x_key, xlabel) in enumerate((("steps", "environment steps (decisions)"),
+                                               ("wall", "wall time (min)"))):
+            draw_curves(axes[row, col], results, names, key, x_key, colors)
+            axes[row, col].set(title=label, xlabel=xlabel)
+    axes[0, 0].legend(title="experiment")
+    fig.suptitle("Learning curves: mean over seeds, their range shaded (validation every 25 episodes, "
+                 "seeds 50000-50009)")
+    fig.tight_layout()
+    paths.append(savefig(fig, out, "learning_curves.png"))
+    ablations = [n for n in DEPARTURES if n in trained]
+    if "improved" in trained and ablations:
+        fig, axes = plt.subplots(2, 4, figsize=(16, 7), sharey=True, squeeze=False)
+        for ax, name in zip(axes.flat, ablations):
+            draw_curves(ax, results, ["improved", name], "survived", "wall",
+                        {"improved": "0.5", name: colors[name]})
+            ax.set(title=DEPARTURES[name], xlabel="wall time (min)")
+            ax.title.set_fontsize(9)
+            ax.legend(fontsize=8, loc="lower right")
+        for ax in axes.flat[len(ablations):]:
+            ax.axis("off")
+        for ax in axes[:, 0]:
+            ax.set_ylabel("validation survived (of 10)")
+        fig.suptitle("Each departure put back as the paper had it (colour) against the improved preset "
+                     "(grey): mean over seeds, range shaded")
+        fig.tight_layout()
+        paths.append(savefig(fig, out, "ablations.png"))
+    return paths
+
+
+def savefig(fig, out, name):
+    import matplotlib.pyplot as plt
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, name)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def evaluate_baselines():
+    """The random controller and the PD on the same starts: no training."""
+    controllers = {"random": (lambda seed: evaluate.random_controller(np.random.default_rng(seed)),
+                              quadenv.QuadEnv()),
+                   "pd": (lambda seed: evaluate.pd_controller(0.01), quadenv.QuadEnv())}
+    by_scenario = {sc: evaluate.evaluate(controllers, sc, evaluate.EPISODES[sc])[0] for sc in ("test", "wall")}
+    return {name: {sc: by_scenario[sc][name] for sc in by_scenario} for name in controllers}
 
 
 def parse_args(argv=None):
@@ -167,7 +381,9 @@ def parse_args(argv=None):
     p.add_argument("name", nargs="?", choices=EXPERIMENTS, help="the experiment to run")
     p.add_argument("--seeds", help="comma list of seeds (default: the experiment's own)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at a time (default: one per core)")
-    p.add_argument("--report", action="store_true", help="print the tables of results/ and stop")
+    p.add_argument("--report", action="store_true",
+                   help="print the tables of results/, draw learning_curves.png and ablations.png, and stop")
+    p.add_argument("--out", default=".", help="where --report draws its figures (default: here)")
     p.add_argument("--runs-dir", default=RUNS_DIR, help=f"where the runs go (default {RUNS_DIR})")
     p.add_argument("--results-dir", default=RESULTS_DIR, help=f"where the results go (default {RESULTS_DIR})")
     args = p.parse_args(argv)
@@ -183,13 +399,27 @@ def parse_args(argv=None):
     return args
 
 
-def main(argv=None):
-    try:
-        args = parse_args(argv)
-    except runs.BadInput as e:
-        return runs.report_bad_input("experiments.py", e)
-    if args.report:
-        print(report(args.results_dir))
+def print_report(args):
+    results = read_results(args.results_dir)
+    if not results:
+        runs.fail(f"--report: no results in {args.results_dir}; run an experiment first")
+    paths = save_report_figures(results, args.out)
+    for title, table in report_tables(results):
+        say(f"{title}:\n\n{table}\n")
+    for path in paths:
+        say(f"wrote {path}")
+    return 0
+
+
+def run_experiment(args):
+    """Train the missing runs, evaluate every run, write results/NAME.json."""
+    flags, _, question = EXPERIMENTS[args.name]
+    path = os.path.join(args.results_dir, f"{args.name}.json")
+    if flags is None:
+        runs.write_json(path, {"experiment": args.name, "question": question,
+                               "command": f"python experiments.py {args.name}",
+                               "controllers": evaluate_baselines()})
+        say(f"wrote {path}")
         return 0
     status = run_missing(args.name, args.seed_list, args.jobs, args.runs_dir)
     if status:
@@ -198,11 +428,17 @@ def main(argv=None):
     for seed in args.seed_list:
         out = run_folder(args.runs_dir, args.name, seed)
         seeds.append(dict(evaluate_run(out), command=" ".join(["python", *new_run(args.name, seed, out)])))
-    path = os.path.join(args.results_dir, f"{args.name}.json")
-    runs.write_json(path, {"experiment": args.name, "question": EXPERIMENTS[args.name][2],
-                      "flags": EXPERIMENTS[args.name][0], "seeds": seeds})
-    print(f"wrote {path}")
+    runs.write_json(path, {"experiment": args.name, "question": question, "flags": flags, "seeds": seeds})
+    say(f"wrote {path}")
     return 0
+
+
+def main(argv=None):
+    try:
+        args = parse_args(argv)
+        return print_report(args) if args.report else run_experiment(args)
+    except runs.BadInput as e:
+        return runs.report_bad_input("experiments.py", e)
 
 
 if __name__ == "__main__":

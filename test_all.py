@@ -1790,25 +1790,78 @@ def test_a_robust_run_widens_its_world_episode_by_episode():
 # =================================================================================
 # Experiments anyone can rerun: experiments.py
 # =================================================================================
-def test_an_experiment_runs_its_seeds_once_and_writes_its_results(tmp_path, capsys):
+def without_clock(seed):
+    """One seed of a results file minus what a machine cannot repeat: the wall time, and
+    the command (it names the run's folder)."""
+    return {**{k: v for k, v in seed.items() if k not in ("wall_minutes", "command")},
+            "validations": [{k: v for k, v in u.items() if k != "wall"} for u in seed["validations"]]}
+
+
+def test_an_interrupted_experiment_continues_to_the_results_of_an_uninterrupted_one(tmp_path, monkeypatch):
     import experiments
-    dirs = ["--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results")]
-    assert experiments.main(["smoke", "--jobs", "2"] + dirs) == 0
-    result = json.load(open(tmp_path / "results" / "smoke.json"))
-    assert [s["seed"] for s in result["seeds"]] == [0, 1]
-    for s in result["seeds"]:
+    dirs = lambda name: ["--runs-dir", str(tmp_path / name / "runs"), "--results-dir", str(tmp_path / name)]
+    cut = experiments.run_folder(str(tmp_path / "cut" / "runs"), "smoke", 1)
+    with monkeypatch.context() as m:      # seed 1 stopped by a real SIGINT after episode 2 of 3
+        interrupt_at_episode(m, 2)
+        assert train.main(experiments.new_run("smoke", 1, cut)[1:]) == 130
+    assert experiments.train_command("smoke", 1, cut) == ["train.py", "--resume", cut]
+    assert experiments.main(["smoke", "--jobs", "2"] + dirs("cut")) == 0       # 0 new, 1 resumed
+    assert experiments.main(["smoke", "--seeds", "1", "--jobs", "1"] + dirs("whole")) == 0
+    cut_result = json.load(open(tmp_path / "cut" / "smoke.json"))
+    whole = json.load(open(tmp_path / "whole" / "smoke.json"))["seeds"][0]
+    assert [s["seed"] for s in cut_result["seeds"]] == [0, 1]
+    assert without_clock(cut_result["seeds"][1]) == without_clock(whole)
+    for s in cut_result["seeds"]:
         assert s["command"].startswith("python train.py --preset improved") and s["episodes"] == 3
-        assert s["validations"] and {"best", "last"} <= set(s)
+        assert len(s["validations"]) == 3 and {"best", "last"} <= set(s)
         assert s["best"]["test"]["episodes"] == 10 and s["best"]["wall"]["episodes"] == 50
-    checkpoint = tmp_path / "runs" / "smoke" / "seed0" / "checkpoint.npz"
+    checkpoint = os.path.join(cut, "checkpoint.npz")
     before = os.path.getmtime(checkpoint)
-    assert experiments.run_missing("smoke", [0, 1], 2, str(tmp_path / "runs")) == 0   # skipped:
-    assert os.path.getmtime(checkpoint) == before                                   # finished
-    os.remove(tmp_path / "runs" / "smoke" / "seed1" / "finished.json")   # as if interrupted
-    out = experiments.run_folder(str(tmp_path / "runs"), "smoke", 1)
-    assert experiments.train_command("smoke", 1, out) == ["train.py", "--resume", out]
-    capsys.readouterr()
-    assert experiments.main(["--report"] + dirs) == 0
-    table = capsys.readouterr().out
-    assert "| smoke | 2 |" in table and table.count("\n") == 3
-    assert experiments.main(["nope"] + dirs) == 2 and experiments.main(dirs) == 2
+    assert experiments.run_missing("smoke", [0, 1], 2, str(tmp_path / "cut" / "runs")) == 0
+    assert os.path.getmtime(checkpoint) == before                    # finished runs are skipped
+    assert experiments.main(["nope"] + dirs("cut")) == 2 and experiments.main(dirs("cut")) == 2
+
+
+def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path, capsys):
+    import experiments
+    seed = {"seed": 0, "episodes": 3, "steps": 90, "wall_minutes": 0.5, "validations": [
+        {"episode": e, "steps": 30 * e, "wall": 10.0 * e, "score": 0.0, "survived": e, "n": 10,
+         "paper_return": 100.0 * e, "world_survived": None} for e in (1, 2, 3)]}
+    flown = lambda survived, roll, yaw: {"episodes": 10, "survived": survived, "mean_abs_roll_deg": roll,
+                                         "mean_abs_pitch_deg": 1.0, "mean_abs_yaw_rate_dps": yaw,
+                                         "mean_paper_return": 1000.0, "mean_speed": 0.5}
+    seeds = [dict(seed, best={"test": flown(10, 2.0, 10.0), "wall": dict(flown(46, 0, 0), episodes=50)},
+                  last={"test": flown(7, 9.0, 40.0), "wall": dict(flown(20, 0, 0), episodes=50)}),
+             dict(seed, seed=1, wall_minutes=1.5,
+                  best={"test": flown(10, 4.0, 20.0), "wall": dict(flown(44, 0, 0), episodes=50)},
+                  last={"test": flown(10, 3.0, 50.0), "wall": dict(flown(45, 0, 0), episodes=50)})]
+    results = tmp_path / "results"
+    runs.write_json(str(results / "improved.json"), {"experiment": "improved", "seeds": seeds})
+    assert experiments.main(["--report", "--results-dir", str(results), "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    # by hand: tilt = roll + pitch, 3 and 5 deg (last: 10 and 4); yaw 10 and 20; minutes 0.5
+    # and 1.5; the bar
+    # asks Table III 10/10, roll, pitch < 5, yaw < 30 and 45 of 50 at the wall: seed 0 only
+    assert ("| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) | 15 (10 to 20) | 1,000 | "
+            "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in printed
+    assert "| nothing: the improved preset | `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) " in printed
+    assert ("| the last policy instead of the best (the improved runs) | `last` | 2 | 7, 10 of 10 | "
+            "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 0 of 2 |") in printed
+    assert "1 of 2 |" in printed.split("departures")[1].splitlines()[4]
+    assert os.path.isfile(tmp_path / "learning_curves.png")
+    ys = experiments.curve(json.load(open(results / "improved.json")), "survived", "steps",
+                           np.array([0.0, 45.0, 90.0, 100.0]))
+    assert ys[0, 1] == 1.5 and ys[0, 2] == 3 and np.isnan(ys[0, 0]) and np.isnan(ys[0, 3])
+    assert experiments.main(["--report", "--results-dir", str(tmp_path / "none")]) == 2
+
+
+def test_the_readme_and_the_walkthrough_hold_the_tables_of_results():
+    import experiments
+    results = experiments.read_results(os.path.join(HERE, "results"))
+    assert set(results) == set(experiments.EXPERIMENTS)          # every experiment has its file
+    tables = dict(experiments.report_tables(results))
+    readme = open(os.path.join(HERE, "README.md")).read()
+    walkthrough = open(os.path.join(HERE, "WALKTHROUGH.md")).read()
+    assert tables.pop("results") in readme and tables.pop("departures") in readme
+    for title, table in tables.items():
+        assert table in walkthrough, title
