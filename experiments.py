@@ -322,9 +322,9 @@ def save_report_figures(results, out):
     import matplotlib.pyplot as plt
     trained = [n for n in EXPERIMENTS if n in results and EXPERIMENTS[n][0] is not None
                and any(s["validations"] for s in results[n]["seeds"])]
-    colors = {n: plt.cm.tab20(i % 20) for i, n in enumerate(trained)}
     paths = []
     names = [n for n in RESULT_ROWS if n in trained]
+    colors = {n: plt.cm.tab10(i) for i, n in enumerate(names)}
     fig, axes = plt.subplots(2, 2, figsize=(13, 8), squeeze=False)
     for row, (key, label) in enumerate((("survived", "validation: Table III starts survived (of 10)"),
                                         ("paper_return", "validation: eq. (10) return per flight"))):
@@ -339,22 +339,33 @@ def save_report_figures(results, out):
     paths.append(savefig(fig, out, "learning_curves.png"))
     ablations = [n for n in DEPARTURES if n in trained]
     if "improved" in trained and ablations:
-        fig, axes = plt.subplots(2, 4, figsize=(16, 7), sharey=True, squeeze=False)
+        fig, axes = plt.subplots(2, 4, figsize=(16, 7.5), squeeze=False)
         for ax, name in zip(axes.flat, ablations):
             draw_curves(ax, results, ["improved", name], "survived", "wall",
-                        {"improved": "0.5", name: colors[name]})
-            ax.set(title=DEPARTURES[name], xlabel="wall time (min)")
+                        {"improved": "0.5", name: "tab:red"})
+            ax.set(title=DEPARTURES[name], xlabel="wall time (min)", ylabel="validation survived (of 10)",
+                   ylim=(-0.3, 10.3))
             ax.title.set_fontsize(9)
             ax.legend(fontsize=8, loc="lower right")
-        for ax in axes.flat[len(ablations):]:
+        for ax in axes.flat[len(ablations):-1]:
             ax.axis("off")
-        for ax in axes[:, 0]:
-            ax.set_ylabel("validation survived (of 10)")
+        draw_wall_dots(axes.flat[-1], results, ["improved", *DEPARTURES])
         fig.suptitle("Each departure put back as the paper had it (colour) against the improved preset "
                      "(grey): mean over seeds, range shaded")
         fig.tight_layout()
         paths.append(savefig(fig, out, "ablations.png"))
     return paths
+
+
+def draw_wall_dots(ax, results, names):
+    """Each seed's kept policy on the 50 wall flights, a dot per seed, a row per experiment."""
+    names = [n for n in names if source(n) in results]
+    for row, name in enumerate(names):
+        counts = [w["survived"] for w in flights(results, name, "wall")]
+        ax.plot(counts, [row] * len(counts), "o", color="0.5" if name == "improved" else "tab:red", alpha=0.7)
+    ax.set(yticks=range(len(names)), yticklabels=names, xlim=(-1, 51), ylim=(len(names) - 0.5, -0.5),
+           xlabel="wall flights contact-free (of 50)", title="kept policy at the wall, a dot per seed")
+    ax.title.set_fontsize(9)
 
 
 def savefig(fig, out, name):
