@@ -1863,5 +1863,6 @@ def test_the_readme_and_the_walkthrough_hold_the_tables_of_results():
     readme = open(os.path.join(HERE, "README.md")).read()
     walkthrough = open(os.path.join(HERE, "WALKTHROUGH.md")).read()
     assert tables.pop("results") in readme and tables.pop("departures") in readme
+    assert tables["exercise: layout-b"] in readme                 # beside Fig. 3's coverage
     for title, table in tables.items():
         assert table in walkthrough, title
