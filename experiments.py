@@ -3,7 +3,8 @@
 Reading order: EXPERIMENTS (each one a set of train.py flags and its seeds), then
 run_missing() (the runs not yet finished, one train.py per core), then evaluate_run() and
 the results file results/NAME.json. Ctrl-C stops every run with its checkpoint; the same
-command continues them. python experiments.py --report prints the tables from results/.
+command continues them. python experiments.py --report [--out DIR] prints the README's
+tables from results/ alone and draws learning_curves.png and ablations.png.
 """
 import os
 
@@ -29,9 +30,10 @@ import train
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 IMPROVED = ["--preset", "improved"]
-# name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is the improved preset with one
-# thing put back as the paper had it (README, "Departures"); "last instead of best" needs no
-# run of its own: every run's last checkpoint is evaluated beside its best.
+# name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
+# the improved preset with one thing put back as the paper had it (README, "Departures");
+# "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
+# beside its best.
 EXPERIMENTS = {
     "baselines": (None, (), "the random controller and the PD on the same starts: no training"),
     "smoke": (IMPROVED + ["--episodes", "3", "--max-steps", "60", "--buffer-size", "300",
@@ -57,6 +59,7 @@ EXPERIMENTS = {
 }
 RUNS_DIR = os.path.join("runs", "experiments")   # one folder a run: runs/experiments/NAME/seedN
 RESULTS_DIR = "results"                          # one small JSON an experiment
+REPORT_DIR = os.path.join("runs", "report")      # --report's figures
 PROGRESS_EVERY = 30                              # s between the lines of every active run
 
 
@@ -150,9 +153,19 @@ def evaluate_run(out):
         agent = dd.DDPG.load(path)
         env = quadenv.QuadEnv(**agent.env_kwargs)
         flights = {"agent": (lambda seed: evaluate.agent_controller(agent), env)}
-        result[kept] = {scenario: evaluate.evaluate(flights, scenario, evaluate.EPISODES[scenario])[0]["agent"]
-                        for scenario in ("test", "wall")}
+        result[kept] = {sc: evaluate.evaluate(flights, sc, evaluate.EPISODES[sc])[0]["agent"]
+                        for sc in ("test", "wall")}
     return result
+
+
+def evaluate_baselines():
+    """The random controller and the PD on the same starts: no training."""
+    controllers = {"random": (lambda seed: evaluate.random_controller(np.random.default_rng(seed)),
+                              quadenv.QuadEnv()),
+                   "pd": (lambda seed: evaluate.pd_controller(0.01), quadenv.QuadEnv())}
+    by_scenario = {sc: evaluate.evaluate(controllers, sc, evaluate.EPISODES[sc])[0]
+                   for sc in ("test", "wall")}
+    return {name: {sc: by_scenario[sc][name] for sc in by_scenario} for name in controllers}
 
 
 # ---- the report: the README's tables and figures, from results/ alone
@@ -290,13 +303,12 @@ def curve(result, key, x_key, grid):
     run): an array (seeds, len(grid))."""
     out = np.full((len(result["seeds"]), len(grid)), np.nan)
     for i, s in enumerate(result["seeds"]):
-        v = s["validations"]
-        x, y = np.array([u[x_key] for u in v], float), np.array([u[key] for u in v], float)
-        if x_key == "wall":
-            x = x / 60.0                                   # s -> min
-        inside = (grid >= x[0]) & (grid <= x[-1]) if len(x) else np.zeros(len(grid), bool)
-        if len(x):
-            out[i, inside] = np.interp(grid[inside], x, y)
+        if not s["validations"]:
+            continue
+        x = np.array([u[x_key] for u in s["validations"]], float) / (60.0 if x_key == "wall" else 1.0)
+        y = np.array([u[key] for u in s["validations"]], float)           # wall: s -> min
+        inside = (grid >= x[0]) & (grid <= x[-1])
+        out[i, inside] = np.interp(grid[inside], x, y)
     return out
 
 
@@ -377,24 +389,16 @@ def savefig(fig, out, name):
     return path
 
 
-def evaluate_baselines():
-    """The random controller and the PD on the same starts: no training."""
-    controllers = {"random": (lambda seed: evaluate.random_controller(np.random.default_rng(seed)),
-                              quadenv.QuadEnv()),
-                   "pd": (lambda seed: evaluate.pd_controller(0.01), quadenv.QuadEnv())}
-    by_scenario = {sc: evaluate.evaluate(controllers, sc, evaluate.EPISODES[sc])[0] for sc in ("test", "wall")}
-    return {name: {sc: by_scenario[sc][name] for sc in by_scenario} for name in controllers}
-
-
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.error = runs.fail
     p.add_argument("name", nargs="?", choices=EXPERIMENTS, help="the experiment to run")
     p.add_argument("--seeds", help="comma list of seeds (default: the experiment's own)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at a time (default: one per core)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="runs at a time (default: one per core)")
     p.add_argument("--report", action="store_true",
-                   help="print the tables of results/, draw learning_curves.png and ablations.png, and stop")
-    p.add_argument("--out", default=".", help="where --report draws its figures (default: here)")
+                   help="print the tables of results/, draw learning_curves.png and ablations.png")
+    p.add_argument("--out", default=REPORT_DIR, help=f"where --report draws (default {REPORT_DIR})")
     p.add_argument("--runs-dir", default=RUNS_DIR, help=f"where the runs go (default {RUNS_DIR})")
     p.add_argument("--results-dir", default=RESULTS_DIR, help=f"where the results go (default {RESULTS_DIR})")
     args = p.parse_args(argv)
