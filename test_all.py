@@ -1837,6 +1837,9 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
                   last={"test": flown(10, 3.0, 50.0), "wall": dict(flown(45, 0, 0), episodes=50)})]
     results = tmp_path / "results"
     runs.write_json(str(results / "improved.json"), {"experiment": "improved", "seeds": seeds})
+    pd = {"test": flown(10, 0.25, 0.4), "wall": dict(flown(50, 0, 0), episodes=50)}
+    runs.write_json(str(results / "baselines.json"), {"experiment": "baselines", "controllers": {
+        "pd": pd, "random": {"test": flown(0, 50.0, 70.0), "wall": dict(flown(0, 0, 0), episodes=50)}}})
     assert experiments.main(["--report", "--results-dir", str(results), "--out", str(tmp_path)]) == 0
     printed = capsys.readouterr().out
     # by hand: tilt = roll + pitch, 3 and 5 deg (last: 10 and 4); yaw 10 and 20; minutes 0.5
@@ -1845,6 +1848,7 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
     assert ("| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) | 15 (10 to 20) | 1,000 | "
             "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in printed
     assert "| nothing: the improved preset | `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) " in printed
+    assert "| pd: the hand-written cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in printed
     assert ("| the last policy instead of the best (the improved runs) | `last` | 2 | 7, 10 of 10 | "
             "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 0 of 2 |") in printed
     assert "1 of 2 |" in printed.split("departures")[1].splitlines()[4]
