@@ -321,8 +321,8 @@ def draw_curves(ax, results, names, key, x_key, colors):
         ys = curve(results[name], key, x_key, grid)
         seen = ~np.all(np.isnan(ys), axis=0)             # steps some seed's run reached
         ys, x = ys[:, seen], grid[seen]
-        ax.plot(x, np.nanmean(ys, 0), color=colors[name], lw=1.5,
-                label=f"{name} ({len(results[name]['seeds'])} seeds)")
+        n = len(results[name]["seeds"])
+        ax.plot(x, np.nanmean(ys, 0), color=colors[name], lw=1.2, label=f"{name} ({n} seed{'s' * (n > 1)})")
         ax.fill_between(x, np.nanmin(ys, 0), np.nanmax(ys, 0), color=colors[name], alpha=0.2, lw=0)
 
 
@@ -344,10 +344,11 @@ def save_report_figures(results, out):
                                                ("wall", "wall time (min)"))):
             draw_curves(axes[row, col], results, names, key, x_key, colors)
             axes[row, col].set(title=label, xlabel=xlabel)
-    axes[0, 0].legend(title="experiment")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(names), title="experiment")
     fig.suptitle("Learning curves: mean over seeds, their range shaded (validation every 25 episodes, "
-                 "seeds 50000-50009)")
-    fig.tight_layout()
+                 "seeds 50000-50009; a seed's run ends at its stop)")
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     paths.append(savefig(fig, out, "learning_curves.png"))
     ablations = [n for n in DEPARTURES if n in trained]
     if "improved" in trained and ablations:
