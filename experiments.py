@@ -117,8 +117,8 @@ def run_missing(name, seeds, jobs, runs_dir):
                 if proc.returncode == 0:
                     runs.write_json(os.path.join(out, "finished.json"), {"command": EXPERIMENTS[name][0]})
                 status = status or proc.returncode
-                say(f"{name} seed {seed}: {'finished' if proc.returncode == 0 else f'status {proc.returncode}'}"
-                    f" ({last_line(out)})")
+                state = "finished" if proc.returncode == 0 else f"status {proc.returncode}"
+                say(f"{name} seed {seed}: {state} ({last_line(out)})")
     except KeyboardInterrupt:    # Ctrl-C reached every train.py too: each saves and stops
         for proc in active.values():
             proc.wait()
@@ -146,15 +146,15 @@ def evaluate_run(out):
               "validations": [{k: v.get(k) for k in ("episode", "steps", "wall", "score", "survived", "n",
                                                      "paper_return", "world_survived")}
                               for v in runs.read_validations(out)]}
-    for kept, file in (("best", "best.npz"), ("last", "checkpoint.npz")):
+    for which, file in (("best", "best.npz"), ("last", "checkpoint.npz")):
         path = os.path.join(out, file)
         if not os.path.isfile(path):
             continue
         agent = dd.DDPG.load(path)
-        env = quadenv.QuadEnv(**agent.env_kwargs)
-        flights = {"agent": (lambda seed: evaluate.agent_controller(agent), env)}
-        result[kept] = {sc: evaluate.evaluate(flights, sc, evaluate.EPISODES[sc])[0]["agent"]
-                        for sc in ("test", "wall")}
+        env = quadenv.QuadEnv(**agent.env_kwargs)            # the environment it trained in
+        controllers = {"agent": (lambda seed: evaluate.agent_controller(agent), env)}
+        result[which] = {sc: evaluate.evaluate(controllers, sc, evaluate.EPISODES[sc])[0]["agent"]
+                         for sc in ("test", "wall")}
     return result
 
 
