@@ -223,6 +223,7 @@ def counts(summaries):
 
 
 def passes_bar(test, wall):
+    """The nominal bar of train.py on the test starts, and WALL_BAR wall flights contact-free."""
     return (test["survived"] == test["episodes"] and test["mean_abs_roll_deg"] < train.BAR["roll_deg"]
             and test["mean_abs_pitch_deg"] < train.BAR["pitch_deg"]
             and test["mean_abs_yaw_rate_dps"] < train.BAR["yaw_rate_dps"] and wall["survived"] >= WALL_BAR)
