@@ -1862,7 +1862,8 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
 def test_the_readme_and_the_walkthrough_hold_the_tables_of_results():
     import experiments
     results = experiments.read_results(os.path.join(HERE, "results"))
-    assert set(results) == set(experiments.EXPERIMENTS)          # every experiment has its file
+    missing = sorted(set(experiments.EXPERIMENTS) - set(results))   # every experiment has its file
+    assert not missing, f"no results/NAME.json for {missing}: run python experiments.py NAME"
     tables = dict(experiments.report_tables(results))
     readme = open(os.path.join(HERE, "README.md")).read()
     walkthrough = open(os.path.join(HERE, "WALKTHROUGH.md")).read()
