@@ -83,6 +83,14 @@ def pd_controller(dt):
 
 
 # ---- starts
+def baseline_factory(name):
+    """factory(seed) -> controller for the random controller or the PD; both fly the
+    paper's environment, one decision per 0.01 s physics step."""
+    if name == "random":
+        return lambda seed: random_controller(np.random.default_rng(seed))
+    return lambda seed: pd_controller(0.01)            # s per decision: quad.xml's timestep
+
+
 def wall_start(rng):
     """Level, 1.5 m from a random wall, random height in [2, 4] m, 1 m/s straight at it."""
     normal = [np.array(v, float) for v in ((1, 0), (-1, 0), (0, 1), (0, -1))][rng.integers(4)]
@@ -654,12 +662,10 @@ def build_controllers(args):
         out = out or run
         print(f"agent: {path} ({kwargs['reward']} reward)")
         args.agent_label = f"{shown_path(path)} ({kwargs['reward']} reward)"   # figure titles
-    paper_env = lambda: quadenv.QuadEnv(layout=layout, max_steps=args.max_steps)
-    if "random" in args.names:
-        controllers["random"] = (lambda seed: random_controller(np.random.default_rng(seed)), paper_env())
-    if "pd" in args.names:
-        e = paper_env()
-        controllers["pd"] = (lambda seed: pd_controller(e.dt), e)
+    for name in ("random", "pd"):
+        if name in args.names:
+            env = quadenv.QuadEnv(layout=layout, max_steps=args.max_steps)
+            controllers[name] = (baseline_factory(name), env)
     return controllers, out or os.path.join("runs", "eval")
 
 
@@ -678,10 +684,9 @@ def stress_controllers(args):
         agent = load_agent(path)
         controllers[name] = ((lambda a: lambda seed: agent_controller(a))(agent), agent.env_kwargs)
         print(f"{name}: {path}")
-    if "pd" in names:
-        controllers["pd"] = (lambda seed: pd_controller(0.01), {})
-    if "random" in names:
-        controllers["random"] = (lambda seed: random_controller(np.random.default_rng(seed)), {})
+    for name in ("pd", "random"):
+        if name in names:
+            controllers[name] = (baseline_factory(name), {})
     return controllers
 
 

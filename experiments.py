@@ -160,16 +160,14 @@ def evaluate_run(out):
 
 def evaluate_baselines():
     """The random controller and the PD on the same starts: no training."""
-    controllers = {"random": (lambda seed: evaluate.random_controller(np.random.default_rng(seed)),
-                              quadenv.QuadEnv()),
-                   "pd": (lambda seed: evaluate.pd_controller(0.01), quadenv.QuadEnv())}
+    controllers = {name: (evaluate.baseline_factory(name), quadenv.QuadEnv()) for name in BASELINES}
     by_scenario = {sc: evaluate.evaluate(controllers, sc, evaluate.EPISODES[sc])[0]
                    for sc in ("test", "wall")}
     return {name: {sc: by_scenario[sc][name] for sc in by_scenario} for name in controllers}
 
 
 # ---- the report: the README's tables and figures, from results/ alone
-BASELINES = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "the hand-written cascade PD"}
+BASELINES = ("random", "pd")       # evaluate.py's controllers that need no training
 RESULT_ROWS = ("paper", "improved", "robust", "layout-b")     # the README's results table
 DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "Departures")
     "paper-reward": "the reward of eq. (10), collision -5000",
@@ -223,10 +221,10 @@ def counts(summaries):
 
 
 def passes_bar(test, wall):
-    """The nominal bar of train.py on the test starts, and WALL_BAR wall flights contact-free."""
-    return (test["survived"] == test["episodes"] and test["mean_abs_roll_deg"] < train.BAR["roll_deg"]
-            and test["mean_abs_pitch_deg"] < train.BAR["pitch_deg"]
-            and test["mean_abs_yaw_rate_dps"] < train.BAR["yaw_rate_dps"] and wall["survived"] >= WALL_BAR)
+    """train.py's nominal bar on the test starts, and WALL_BAR wall flights contact-free."""
+    return train.meets_bar(test["survived"], test["episodes"], test["mean_abs_roll_deg"],
+                           test["mean_abs_pitch_deg"], test["mean_abs_yaw_rate_dps"]) \
+        and wall["survived"] >= WALL_BAR
 
 
 def row_cells(results, name):
@@ -259,7 +257,7 @@ def results_table(results, names=(*BASELINES, *RESULT_ROWS)):
     rows = []
     for name in [n for n in names if source(n) in results]:
         c = row_cells(results, name)
-        label = f"{name}: {BASELINES[name]}" if name in BASELINES else \
+        label = f"{name}: {evaluate.CONTROLLER_TEXT[name]}" if name in BASELINES else \
             f"`{name}`{' (last policy, as the paper)' if kept(name) == 'last' else ''}"
         rows.append([label, c["seeds"], c["survived"], c["tilt"], c["yaw"], c["return"], c["speed"],
                      c["wall"], c["minutes"]])
@@ -333,6 +331,7 @@ def save_report_figures(results, out):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    os.makedirs(out, exist_ok=True)
     trained = [n for n in EXPERIMENTS if n in results and EXPERIMENTS[n][0] is not None
                and any(s["validations"] for s in results[n]["seeds"])]
     paths = []
@@ -350,7 +349,7 @@ def save_report_figures(results, out):
     fig.suptitle("Learning curves: mean over seeds, their range shaded (validation every 25 episodes, "
                  "seeds 50000-50009; a seed's run ends at its stop)")
     fig.tight_layout(rect=(0, 0.08, 1, 1))
-    paths.append(savefig(fig, out, "learning_curves.png"))
+    paths.append(evaluate.savefig(fig, out, "learning_curves.png"))
     ablations = [n for n in DEPARTURES if n in trained]
     if "improved" in trained and ablations:
         fig, axes = plt.subplots(2, 4, figsize=(16, 7.5), squeeze=False)
@@ -367,7 +366,8 @@ def save_report_figures(results, out):
         fig.suptitle("Each departure put back as the paper had it (colour) against the improved preset "
                      "(grey): mean over seeds, range shaded")
         fig.tight_layout()
-        paths.append(savefig(fig, out, "ablations.png"))
+        paths.append(evaluate.savefig(fig, out, "ablations.png"))
+    plt.close("all")
     return paths
 
 
@@ -380,15 +380,6 @@ def draw_wall_dots(ax, results, names):
     ax.set(yticks=range(len(names)), yticklabels=names, xlim=(-1, 51), ylim=(len(names) - 0.5, -0.5),
            xlabel="wall flights contact-free (of 50)", title="kept policy at the wall, a dot per seed")
     ax.title.set_fontsize(9)
-
-
-def savefig(fig, out, name):
-    import matplotlib.pyplot as plt
-    os.makedirs(out, exist_ok=True)
-    path = os.path.join(out, name)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 def parse_args(argv=None):

@@ -1848,7 +1848,7 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
     assert ("| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) | 15 (10 to 20) | 1,000 | "
             "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in printed
     assert "| nothing: the improved preset | `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) " in printed
-    assert "| pd: the hand-written cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in printed
+    assert "| pd: hand-tuned cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in printed
     assert ("| the last policy instead of the best (the improved runs) | `last` | 2 | 7, 10 of 10 | "
             "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 0 of 2 |") in printed
     assert "1 of 2 |" in printed.split("departures")[1].splitlines()[4]
