@@ -190,23 +190,23 @@ def read_results(results_dir):
             if os.path.isfile(os.path.join(results_dir, f"{n}.json"))}
 
 
-def kept(name):
+def checkpoint_kept(name):
     """Which checkpoint a row of the tables reports: the paper keeps its last policy, every
     other experiment the best of its validations."""
     return "last" if name in ("paper", "last") else "best"
 
 
-def source(name):
+def results_file_of(name):
     """The results file a row of the tables reads."""
     return "baselines" if name in BASELINES else "improved" if name == "last" else name
 
 
-def flights(results, name, scenario):
+def flight_summaries(results, name, scenario):
     """[summary of evaluate.py's flights] of each seed (or of the one baseline controller)."""
-    result = results[source(name)]
+    result = results[results_file_of(name)]
     if "controllers" in result:
         return [result["controllers"][name][scenario]]
-    return [s[kept(name)][scenario] for s in result["seeds"]]
+    return [s[checkpoint_kept(name)][scenario] for s in result["seeds"]]
 
 
 def spread(values, fmt="{:.1f}"):
@@ -230,8 +230,8 @@ def passes_bar(test, wall):
 def row_cells(results, name):
     """The measured cells of one row: Table III (survived, tilt, yaw rate, eq. (10) return,
     speed), the wall scenario, the run's minutes and how many seeds pass the bar."""
-    result = results[source(name)]
-    test, wall = flights(results, name, "test"), flights(results, name, "wall")
+    result = results[results_file_of(name)]
+    test, wall = flight_summaries(results, name, "test"), flight_summaries(results, name, "wall")
     trained = "seeds" in result
     return {"seeds": str(len(result["seeds"])) if trained else "-",
             "survived": counts(test),
@@ -255,10 +255,10 @@ def results_table(results, names=(*BASELINES, *RESULT_ROWS)):
     header = ["controller", "seeds", "Table III survived", "tilt (deg)", "yaw rate (deg/s)",
               "eq. (10) return", "speed (m/s)", "wall contact-free", "run (min)"]
     rows = []
-    for name in [n for n in names if source(n) in results]:
+    for name in [n for n in names if results_file_of(n) in results]:
         c = row_cells(results, name)
         label = f"{name}: {evaluate.CONTROLLER_TEXT[name]}" if name in BASELINES else \
-            f"`{name}`{' (last policy, as the paper)' if kept(name) == 'last' else ''}"
+            f"`{name}`{' (last policy, as the paper)' if checkpoint_kept(name) == 'last' else ''}"
         rows.append([label, c["seeds"], c["survived"], c["tilt"], c["yaw"], c["return"], c["speed"],
                      c["wall"], c["minutes"]])
     return markdown(header, rows)
@@ -267,7 +267,7 @@ def results_table(results, names=(*BASELINES, *RESULT_ROWS)):
 def departure_rows(results, names):
     rows = []
     for name in names:
-        if source(name) in results:
+        if results_file_of(name) in results:
             c = row_cells(results, name)
             what = "nothing: the improved preset" if name == "improved" else CHANGES[name]
             rows.append([what, f"`{name}`", c["seeds"], c["survived"], c["tilt"], c["yaw"], c["wall"],
@@ -294,7 +294,8 @@ def report_tables(results):
     tables = [("results", results_table(results)), ("departures", departures_table(results))]
     if "paper" in results:
         tables.append(("exercise: paper", results_table(results, ("random", "paper", "improved"))))
-    return tables + [(f"exercise: {n}", exercise_table(results, n)) for n in CHANGES if source(n) in results]
+    return tables + [(f"exercise: {n}", exercise_table(results, n))
+                     for n in CHANGES if results_file_of(n) in results]
 
 
 def curve(result, key, x_key, grid):
@@ -373,9 +374,9 @@ def save_report_figures(results, out):
 
 def draw_wall_dots(ax, results, names):
     """Each seed's kept policy on the 50 wall flights, a dot per seed, a row per experiment."""
-    names = [n for n in names if source(n) in results]
+    names = [n for n in names if results_file_of(n) in results]
     for row, name in enumerate(names):
-        counts = [w["survived"] for w in flights(results, name, "wall")]
+        counts = [w["survived"] for w in flight_summaries(results, name, "wall")]
         ax.plot(counts, [row] * len(counts), "o", color="0.5" if name == "improved" else "tab:red", alpha=0.7)
     ax.set(yticks=range(len(names)), yticklabels=names, xlim=(-1, 51), ylim=(len(names) - 0.5, -0.5),
            xlabel="wall flights contact-free (of 50)", title="kept policy at the wall, a dot per seed")
