@@ -31,7 +31,7 @@ DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "D
 }
 CHANGES = {**DEPARTURES, "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
            "robust": "the robust preset: the real room (a world that varies, pillars, other rooms), "
-                     "the flow deck, 128-wide layers"}
+                     "the flow deck"}
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
     "robust": "the robust preset: the real room, the flow deck",

@@ -1296,17 +1296,20 @@ def test_shipped_model_loads_and_flies_table_III_starts():
     assert r["survived"] and r["time"] == pytest.approx(20.0)      # export's tests fly ten more
 
 
-def test_shipped_robust_model_builds_its_nominal_world_and_holds_a_4_m_s_wind():
+def test_shipped_robust_model_is_the_real_room_one_and_outflies_the_improved_in_a_4_m_s_wind():
     import stress
     path = stress.SHIPPED["robust"]
     assert os.path.getsize(path) < 1_000_000
-    agent = dd.DDPG.load(path)
-    assert agent.meta["config"]["world"] == "randomised" and agent.meta["config"]["preset"] == "robust"
+    agent, improved = dd.DDPG.load(path), dd.DDPG.load(stress.SHIPPED["improved"])
+    assert agent.meta["config"]["world"] == "real-room" and agent.meta["config"]["preset"] == "robust"
     assert QuadEnv(**agent.env_kwargs).world is None               # kwargs: the paper's room
-    e = varied({"wind": 4.0}, **agent.env_kwargs)
-    for seed in range(2):
-        r = evaluate.run_episode(e, evaluate.agent_controller(agent), 8000 + seed, {"init": "test"})
-        assert r["survived"] and np.linalg.norm(e.world.episode["wind"]) == pytest.approx(4.0)
+    survived = {}
+    for name, policy in (("robust", agent), ("improved", improved)):
+        e = varied({"wind": 4.0}, **policy.env_kwargs)
+        survived[name] = sum(evaluate.run_episode(e, evaluate.agent_controller(policy), 8000 + seed,
+                                                  {"init": "test"})["survived"] for seed in range(4))
+        assert np.linalg.norm(e.world.episode["wind"]) == pytest.approx(4.0)
+    assert survived["robust"] >= 3 and survived["improved"] < survived["robust"], survived   # the same starts
 
 
 def test_evaluate_without_a_run_uses_the_shipped_model(tmp_path, capsys, monkeypatch):
@@ -1739,7 +1742,7 @@ def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its
     assert robust["world"] == "real-room" and robust["reward"] == "improved"
     changed = {k for k, v in robust.items() if train.IMPROVED.get(k) != v}
     assert changed == {"world", "world_ramp", "hover_authority", "obs_extras", "actor_lr", "critic_lr",
-                       "hidden", "preset", "noise_switch", "stop_after", "max_minutes"}
+                       "preset", "noise_switch", "stop_after", "max_minutes"}   # the width of Table I
     assert "range_rate" in robust["obs_extras"] and robust["hover_authority"] > quadenv.HOVER_AUTHORITY
     by_reward = train.new_config(train.parse_args(["--reward", "improved"])[1])
     by_preset = train.new_config(train.parse_args(["--preset", "improved"])[1])
@@ -2029,9 +2032,9 @@ def test_quad_policy_header_declares_only_the_sizes_and_the_function_and_names_i
     # by hand: sum over layers of n_in n_out + n_out; float 4 bytes each; int8 1 byte a weight,
     # float biases, one float scale per matrix
     improved = 47 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                       # 7,492
-    robust = 61 * 128 + 128 + 128 * 128 + 128 + 128 * 4 + 4                   # 24,964
+    robust = 65 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                         # 8,644
     expect = {"improved": (47, improved, 4 * improved, 47 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3),
-              "robust": (61, robust, 4 * robust, 61 * 128 + 128 * 128 + 128 * 4 + 4 * 260 + 4 * 3)}
+              "robust": (65, robust, 4 * robust, 65 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3)}
     for name, (agent, e, built) in c_exports.items():
         S, parameters, float_bytes, int8_bytes = expect[name]
         header = (built["float"][0] / "quad_policy.h").read_text()

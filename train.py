@@ -89,7 +89,6 @@ ROBUST = dict(IMPROVED, world="real-room",   # wind, gusts, mass, thrust, lag, n
               hover_authority=0.25,        # a 25 % heavier drone with weak rotors hovers at 0.47
               obs_extras="prev_action,range_delta,range_rate,flow",   # a smoothed range rate; the flow deck
               actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
-              hidden="128,128",            # twice the width of Fig. 4 and 5: one policy for many drones
               stop_after=0, max_minutes=15.0)   # the whole ramp and more: 15 minutes, the best kept
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
