@@ -58,6 +58,10 @@ EXPERIMENTS = {
     "no-curriculum": (IMPROVED + ["--curriculum", "0"], (0, 1), "Table II starts from the first episode"),
     "buffer-50k": (IMPROVED + ["--buffer-size", "50000"], (0, 1), "the paper's 50,000 buffer"),
     "layout-b": (IMPROVED + ["--layout", "b"], (0, 1, 2), "is layout B (Fig. 3b) worse?"),
+    # the paper's open questions (V.C, VI)
+    "paper-velocity": (["--preset", "paper", "--reward", "paper-velocity", "--episodes", "2000",
+                        "--eval-every", "25"], (0, 1, 2),
+                       "V.C: do velocity penalties alone, on the paper's exact setup, stop the spin?"),
 }
 PROGRAMS = {}   # experiment: the program it runs instead of train.py (and its leading arguments)
 EVALUATION = {"smoke": {"test": 2, "wall": 2}}   # flights of its evaluation, where not evaluate.EPISODES

@@ -542,7 +542,8 @@ def results_page(results, figures):
             "## The paper's open questions\n\nV.C and VI leave three: would velocity penalties stop the "
             "spin, would the failure survive 10^7 decisions, would PPO do better? One experiment each "
             "(`python experiments.py paper-velocity`, `python experiments.py paper-10m`, `python ppo.py`); "
-            "each row keeps its best validated policy, beside the paper's last:\n\n<!-- report: open questions -->\n"
+            "each row flies the policy its run keeps: the last on the paper's settings, as the paper, and the "
+            "best validated one otherwise:\n\n<!-- report: open questions -->\n"
             + results_table(results, ("paper", *questions)))
     bugs = [f"bug-{b}" for b in BUG_LETTERS if f"bug-{b}" in results]
     if bugs:
