@@ -63,7 +63,10 @@ EXPERIMENTS = {
                         "--eval-every", "25"], (0, 1, 2),
                        "V.C: do velocity penalties alone, on the paper's exact setup, stop the spin?"),
 }
-PROGRAMS = {}   # experiment: the program it runs instead of train.py (and its leading arguments)
+# silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes
+for _bug in silent_bugs.BUGS:
+    EXPERIMENTS[f"bug-{_bug}"] = (IMPROVED + ["--episodes", "1000"], (0, 1, 2), f"which curves does {_bug} give?")
+PROGRAMS = {f"bug-{b}": ["silent_bugs.py", b] for b in silent_bugs.BUGS}
 EVALUATION = {"smoke": {"test": 2, "wall": 2}}   # flights of its evaluation, where not evaluate.EPISODES
 STRESSED = ("improved", "robust", "robust-no-flow", "robust-no-pillars")   # kept policies fly stress.py too
 RUNS_DIR = os.path.join("runs", "experiments")   # one folder a run: runs/experiments/NAME/seedN
