@@ -62,6 +62,9 @@ EXPERIMENTS = {
     "paper-velocity": (["--preset", "paper", "--reward", "paper-velocity", "--episodes", "2000",
                         "--eval-every", "25"], (0, 1, 2),
                        "V.C: do velocity penalties alone, on the paper's exact setup, stop the spin?"),
+    "paper-10m": (["--preset", "paper", "--episodes", "1000000", "--decisions", "10000000",
+                   "--noise-switch", "10000", "--eval-every", "250", "--checkpoint-every", "500"], (0,),
+                  "V.C: does the paper's failure survive ten million decisions?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes
 for _bug in silent_bugs.BUGS:
