@@ -64,14 +64,14 @@ EXPERIMENTS = {
                        "V.C: do velocity penalties alone, on the paper's exact setup, stop the spin?"),
     "paper-10m": (["--preset", "paper", "--episodes", "1000000", "--decisions", "10000000",
                    "--noise-switch", "10000", "--eval-every", "250", "--checkpoint-every", "500"], (0,),
-                  "V.C: does the paper's failure survive ten million decisions?"),
+                  "VI: does the paper's failure survive ten million decisions?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes
 for _bug in silent_bugs.BUGS:
     EXPERIMENTS[f"bug-{_bug}"] = (IMPROVED + ["--episodes", "1000"], (0, 1, 2), f"which curves does {_bug} give?")
 PROGRAMS = {f"bug-{b}": ["silent_bugs.py", b] for b in silent_bugs.BUGS}
 EVALUATION = {"smoke": {"test": 2, "wall": 2}}   # flights of its evaluation, where not evaluate.EPISODES
-STRESSED = ("improved", "robust", "robust-no-flow", "robust-no-pillars")   # kept policies fly stress.py too
+STRESSED = tuple(report.REAL_ROOM)   # their kept policies fly stress.py's worlds too (the real-room tables)
 RUNS_DIR = os.path.join("runs", "experiments")   # one folder a run: runs/experiments/NAME/seedN
 RESULTS_DIR = os.path.join("runs", "results")    # one small JSON an experiment, of your runs
 COMMITTED = "results"                            # the results the docs are made of

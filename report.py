@@ -530,9 +530,9 @@ def results_page(results, figures):
             f"`stress.py` ({stress.STRESS_FLIGHTS} starts each); its bar, `stress.py: REAL_ROOM_BAR` and "
             "the nominal bar, row by row:\n\n<!-- report: real-room bar -->\n"
             + real_room_bar_table(results["robust"]) + "\n\n"
-            "What the flow deck and the pillars in training buy, and what the real room costs on a calm "
-            "day against the improved preset (`python experiments.py robust-no-flow`, "
-            "`robust-no-pillars`, `improved`). A count per seed of "
+            "What the real room costs on a calm day against the improved preset, and what the flow deck "
+            "and the pillars in training buy, where their experiments have run (`python experiments.py "
+            "NAME` for each row). A count per seed of "
             f"{stress.STRESS_FLIGHTS} contact-free flights; \"worst single variation\" is the fewest over "
             "the single rows of the bar; the calm columns are the 10 Table III starts:\n\n"
             "<!-- report: real room -->\n" + real_room_table(results))
