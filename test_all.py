@@ -1976,15 +1976,19 @@ def c_in_control(c, agent, asked):
     return act
 
 
+C_FLIGHTS = 3   # Table III starts flown here; export.py --measure flies all 10 (results/export.json)
+
+
 @pytest.fixture(scope="module")
 def c_flights(c_exports):
-    """The 10 Table III test flights of each shipped policy, flown once, by its C export through
-    ctypes, with DDPG.act asked at every decision: {name: [(obs, actions, act's actions, survived)]}."""
+    """The first C_FLIGHTS Table III test flights of each shipped policy, flown once, by its C
+    export through ctypes, with DDPG.act asked at every decision: {name: [(obs, actions, act's
+    actions, survived)]}."""
     import export
     flights = {}
     for name, (agent, e, built) in c_exports.items():
         c, flights[name] = export.c_policy(built["float"][1], agent.obs_dim, agent.act_dim), []
-        for i in range(export.TEST_FLIGHTS):
+        for i in range(C_FLIGHTS):
             asked = []
             obs, actions, survived = fly_table_iii(e, c_in_control(c, agent, asked), i)
             flights[name].append((obs, actions, np.array(asked), survived))
@@ -2062,12 +2066,14 @@ def test_quad_policy_in_c_equals_ddpg_act_on_observations_of_real_flights(c_flig
 
 
 def test_quad_policy_in_c_flies_the_table_III_starts_as_numpy_does(c_flights):
-    # numpy's own flights of these starts are export.py --measure's: results/export.json
+    # numpy's own flights of all 10 starts, and the C's, are export.py --measure's: results/export.json
     for name, flights in c_flights.items():
-        survived = [ok for _, _, _, ok in flights]
-        numpy = measured(name)["table_iii_flights"]["numpy_act"]
-        assert sum(survived) == numpy["survived"] == 10, name
-        assert [evaluate.TEST_SEEDS + i for i, ok in enumerate(survived) if not ok] == numpy["crashed_seeds"]
+        crashed = [evaluate.TEST_SEEDS + i for i, (_, _, _, ok) in enumerate(flights) if not ok]
+        numbers = measured(name)["table_iii_flights"]
+        assert numbers["numpy_act"]["survived"] == numbers["c_float"]["survived"] == 10, name
+        for flown in ("numpy_act", "c_float"):    # these starts end here as they did there
+            assert crashed == [seed for seed in numbers[flown]["crashed_seeds"]
+                               if seed < evaluate.TEST_SEEDS + len(flights)], (name, flown)
 
 
 def test_quad_policy_int8_is_its_dequantised_actor_and_flies(c_exports, c_flights, capsys):
