@@ -287,26 +287,6 @@ class QuadEnv:
         hi = [[r] * 9, IMU_LIMITS, [RANGE_CUTOFF] * n] + [block(e, 1) for e in self.obs_extras]
         return np.concatenate(lo), np.concatenate(hi)
 
-    # ---- named getters on the physics (current state: see _advance)
-    def position(self):
-        return self.data.qpos[0:3].copy()
-
-    def velocity(self):
-        return self.data.qvel[0:3].copy()          # world frame, m/s
-
-    def angular_velocity(self):
-        return self.data.qvel[3:6].copy()          # body frame, rad/s
-
-    def rotation(self):
-        return self.data.xmat[self._body].reshape(3, 3)
-
-    def angles(self):
-        return euler_zyx(self._R.tolist())
-
-    def ranges(self):
-        """Rangefinder readings (n,) in m, capped at 3 m."""
-        return np.array(readings_to_ranges(self._sensors[6:].tolist()))
-
     def rotor_commands(self, a):
         """The agent's action, 4 Python floats -> rotor commands [4 floats] in [0, 1]."""
         if self.action_kind == "hover":
@@ -351,8 +331,8 @@ class QuadEnv:
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
         self._u_prev, self._seen_prev = np.array(state["u_prev"]), np.array(state["ranges_prev"])
         self._rate, self._flow = np.array(state["range_rate"]), state["flow"]
-        self._last_info = {"pos": self.position(), "vel": self.velocity(),
-                           "angvel": self.angular_velocity()}
+        qvel = self.data.qvel.copy()                 # world velocity, body rates
+        self._last_info = {"pos": self.data.qpos[0:3].copy(), "vel": qvel[0:3], "angvel": qvel[3:6]}
         self.np_random = np.random.default_rng()
         if state["rng"] is not None:
             self.np_random.bit_generator.state = state["rng"]
@@ -524,7 +504,7 @@ class QuadEnv:
             pos, vel, angvel = (self._last_info[k] for k in ("pos", "vel", "angvel"))
         else:
             qvel = self.data.qvel.copy()             # one copy: world velocity, body rates
-            pos, vel, angvel = self.position(), qvel[0:3], qvel[3:6]
+            pos, vel, angvel = self.data.qpos[0:3].copy(), qvel[0:3], qvel[3:6]
         paper = paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY)   # eq. (10)
         terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u.tolist(),
                                   self._u_prev.tolist())
