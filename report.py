@@ -43,7 +43,7 @@ BUG_LETTERS = {"tau-reversed": "A", "state-not-advanced": "B", "no-done-mask": "
                "no-target-networks": "E"}    # the walkthrough's names for the bugs' curves: a fixed shuffle
 OPEN_QUESTIONS = {   # experiment: the paper's question it answers (V.C, VI)
     "paper-velocity": "the paper's setup, velocity penalties added (V.C)",
-    "paper-10m": "the paper's setup, ten million decisions (V.C)",
+    "paper-10m": "the paper's setup, ten million decisions (VI)",
     "ppo-paper": "PPO on the paper's MDP, our DDPG's budget (VI)",
     "ppo-improved": "PPO on the improved preset's MDP, our DDPG's budget (VI)",
 }
