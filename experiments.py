@@ -68,6 +68,8 @@ EXPERIMENTS = {
     # the real room: what the flow deck and pillars in training buy (the robust preset has both)
     "robust-no-flow": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                        "does the robust preset need its flow deck?"),
+    "robust-no-pillars": (["--preset", "robust", "--world", "real-room-no-pillars"], (0, 1),
+                          "does the robust preset need pillars in training?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes
 for _bug in silent_bugs.BUGS:
