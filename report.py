@@ -27,6 +27,7 @@ DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "D
     "no-memory": "the paper's 29 inputs, no memory",
     "no-curriculum": "Table II starts from the first episode",
     "buffer-50k": "a 50,000 replay buffer",
+    "paper-batch": "a minibatch of 128",
     "last": "the last policy instead of the best (the improved runs)",
 }
 CHANGES = {**DEPARTURES, "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
@@ -295,10 +296,19 @@ def exercise_plan(results, exercises):
             continue
         minutes = sum(s["wall_minutes"] for n in have for s in results[n]["seeds"])
         runs = sum(len(results[n]["seeds"]) for n in have)
-        commands = ", ".join(f"`python experiments.py {n}`" for n in have)
+        commands = ", ".join(f"`{results[n].get('command', f'python experiments.py {n}')}`" for n in have)
         rows.append([str(number), title, commands, str(runs), f"{minutes:.0f}",
                      "in class" if minutes <= IN_CLASS_MINUTES else "homework"])
     return markdown(["exercise", "question", "command", "runs", "minutes on one core", "when"], rows)
+
+
+def open_question_rows(results):
+    """The rows of the open questions' table: the paper's run, then each question's experiment,
+    our DDPG's improved runs just before PPO on the same MDP; [] before any has run."""
+    questions = [n for n in OPEN_QUESTIONS if n in results]
+    if "ppo-improved" in questions:
+        questions.insert(questions.index("ppo-improved"), "improved")
+    return ["paper", *questions] if questions else []
 
 
 def report_tables(results):
@@ -306,9 +316,9 @@ def report_tables(results):
     tables = [("results", results_table(results)), ("departures", departures_table(results))]
     if "paper" in results:
         tables.append(("exercise: paper", results_table(results, ("random", "paper", "improved"))))
-    questions = [n for n in OPEN_QUESTIONS if n in results]
+    questions = open_question_rows(results)
     if questions:
-        tables.append(("exercise: open questions", results_table(results, ("paper", *questions))))
+        tables.append(("exercise: open questions", results_table(results, questions)))
     bugs = [f"bug-{b}" for b in BUG_LETTERS if f"bug-{b}" in results]
     if bugs:
         tables.append(("exercise: silent bugs", bugs_table(results, bugs)))
@@ -536,7 +546,7 @@ def results_page(results, figures):
             f"{stress.STRESS_FLIGHTS} contact-free flights; \"worst single variation\" is the fewest over "
             "the single rows of the bar; the calm columns are the 10 Table III starts:\n\n"
             "<!-- report: real room -->\n" + real_room_table(results))
-    questions = [n for n in OPEN_QUESTIONS if n in results]
+    questions = open_question_rows(results)
     if questions:
         sections.append(
             "## The paper's open questions\n\nV.C and VI leave three: would velocity penalties stop the "
@@ -544,7 +554,7 @@ def results_page(results, figures):
             "(`python experiments.py paper-velocity`, `python experiments.py paper-10m`, `python ppo.py`); "
             "each row flies the policy its run keeps: the last on the paper's settings, as the paper, and the "
             "best validated one otherwise:\n\n<!-- report: open questions -->\n"
-            + results_table(results, ("paper", *questions)))
+            + results_table(results, questions))
     bugs = [f"bug-{b}" for b in BUG_LETTERS if f"bug-{b}" in results]
     if bugs:
         sections.append(

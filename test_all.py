@@ -1525,6 +1525,25 @@ def test_gymnasium_missing_gives_the_install_hint(monkeypatch):
     assert subprocess.run([sys.executable, "-c", code], cwd=HERE).returncode == 0   # never needed
 
 
+def test_ppo_without_its_optional_packages_says_how_to_install_them(capsys, monkeypatch):
+    import ppo
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)      # as if it were not installed
+    assert ppo.main(["--presets", "paper", "--seeds", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].endswith(ppo.INSTALL) and "is missing" in err[0], err
+    for bad in (["--presets", "sac"], ["--seeds", "one"], ["--minutes", "0"]):
+        assert ppo.main(bad) == 2, bad
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1, bad
+
+
+def test_the_open_questions_table_sets_our_ddpg_beside_ppo_on_the_same_mdp():
+    import report
+    have = lambda *names: dict.fromkeys(names, {})
+    assert report.open_question_rows(have("paper", "improved")) == []
+    assert report.open_question_rows(have("paper", "improved", "paper-velocity", "ppo-paper", "ppo-improved")) \
+        == ["paper", "paper-velocity", "ppo-paper", "improved", "ppo-improved"]
+
+
 def test_viewer_or_show_without_display_says_so_and_exits_2(capsys, monkeypatch):
     import watch
     monkeypatch.delenv("DISPLAY", raising=False)
