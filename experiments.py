@@ -57,6 +57,8 @@ EXPERIMENTS = {
     "no-memory": (IMPROVED + ["--obs-extras", ""], (0, 1), "the paper's 29 inputs, no memory"),
     "no-curriculum": (IMPROVED + ["--curriculum", "0"], (0, 1), "Table II starts from the first episode"),
     "buffer-50k": (IMPROVED + ["--buffer-size", "50000"], (0, 1), "the paper's 50,000 buffer"),
+    "paper-batch": (IMPROVED + ["--batch-size", "128"], (0, 1, 2, 3, 4),
+                    "the paper's minibatch of 128: a cheaper update, a policy as soon?"),
     "layout-b": (IMPROVED + ["--layout", "b"], (0, 1, 2), "is layout B (Fig. 3b) worse?"),
     # the paper's open questions (V.C, VI)
     "paper-velocity": (["--preset", "paper", "--reward", "paper-velocity", "--episodes", "2000",

@@ -590,7 +590,7 @@ WALKTHROUGH_EXERCISES = [   # (number, question, its experiments) of WALKTHROUGH
     (5, "Are the paper's learning rates too large?", ["paper-lr"]),
     (6, "Does the drone need a memory?", ["no-memory"]),
     (7, "Why a curriculum?", ["no-curriculum"]),
-    (8, "Does a 50,000 buffer forget too soon?", ["buffer-50k"]),
+    (8, "Are Table I's buffer and minibatch too small?", ["buffer-50k", "paper-batch"]),
     (9, "Keep the last policy or the best?", []),
     (10, "Is layout B worse?", ["layout-b"]),
     (11, "What does robustness cost on a calm day?", ["robust"]),
