@@ -122,25 +122,24 @@ class MLP:
 
 
 class Adam:
-    """Adam (Kingma & Ba) with Keras's defaults, updating params (a dict of arrays) in place."""
+    """Adam (Kingma & Ba) with Keras's defaults, updating one parameter vector theta in place."""
 
-    def __init__(self, params, lr, beta1=ADAM_BETA1, beta2=ADAM_BETA2, eps=ADAM_EPS):
-        self.params, self.lr, self.beta1, self.beta2, self.eps = params, lr, beta1, beta2, eps
-        self.m = {k: np.zeros_like(p) for k, p in params.items()}   # first moment
-        self.v = {k: np.zeros_like(p) for k, p in params.items()}   # second raw moment
+    def __init__(self, theta, lr, beta1=ADAM_BETA1, beta2=ADAM_BETA2, eps=ADAM_EPS):
+        self.theta, self.lr, self.beta1, self.beta2, self.eps = theta, lr, beta1, beta2, eps
+        self.m = np.zeros_like(theta)   # first moment
+        self.v = np.zeros_like(theta)   # second raw moment
         self.t = 0
 
-    def step(self, grads):
-        """One update of every params[k] from grads[k] (same keys and shapes)."""
+    def step(self, grad):
+        """One update of theta from dL/dtheta (the same shape)."""
         self.t += 1
         b1, b2 = self.beta1, self.beta2
         # the bias correction folded into the step size alpha_t: the form at the end of Kingma
         # & Ba's Section 2 (eps in the role of their eps-hat), and what Keras does
         alpha_t = self.lr * math.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
-        for k, g in grads.items():
-            self.m[k] = b1 * self.m[k] + (1 - b1) * g
-            self.v[k] = b2 * self.v[k] + (1 - b2) * g * g
-            self.params[k] -= alpha_t * self.m[k] / (np.sqrt(self.v[k]) + self.eps)
+        self.m = b1 * self.m + (1 - b1) * grad
+        self.v = b2 * self.v + (1 - b2) * grad * grad
+        self.theta -= alpha_t * self.m / (np.sqrt(self.v) + self.eps)
 
 
 class ReplayBuffer:
@@ -204,8 +203,8 @@ class DDPG:
         self.critic_targ = MLP([S + A, *hidden, 1], "linear", (seed, 2), dt)
         self.actor_targ.theta[...] = self.actor.theta      # targets start as exact copies
         self.critic_targ.theta[...] = self.critic.theta    # targets start as exact copies
-        self.actor_opt = Adam({"theta": self.actor.theta}, actor_lr)
-        self.critic_opt = Adam({"theta": self.critic.theta}, critic_lr)
+        self.actor_opt = Adam(self.actor.theta, actor_lr)
+        self.critic_opt = Adam(self.critic.theta, critic_lr)
         self.buffer = ReplayBuffer(buffer_size, S, A, dt)
         self.rng = np.random.default_rng(seed)             # minibatches (and act()'s default noise)
         self.steps = 0                                      # learn() updates done
@@ -266,9 +265,9 @@ class DDPG:
         s, a, r, s2, d = self.buffer.sample(self.batch_size, self.rng)   # a minibatch from D
         y = self.target(r, s2, d)                                         # eq. (3)
         critic_loss, q_mean = self.critic_grads(s, a, y)                  # eq. (3)
-        self.critic_opt.step({"theta": self.critic.dtheta})
+        self.critic_opt.step(self.critic.dtheta)
         actor_loss = self.actor_grads(s)                                  # eq. (4)
-        self.actor_opt.step({"theta": self.actor.dtheta})
+        self.actor_opt.step(self.actor.dtheta)
         soft_update(self.critic_targ.theta, self.critic.theta, self.tau)  # eq. (5)
         soft_update(self.actor_targ.theta, self.actor.theta, self.tau)    # eq. (6)
         self.steps += 1
@@ -287,7 +286,7 @@ class DDPG:
             z[name] = getattr(self, name).theta
         for name in ("actor_opt", "critic_opt"):
             opt = getattr(self, name)
-            z[name + "_m"], z[name + "_v"] = opt.m["theta"], opt.v["theta"]
+            z[name + "_m"], z[name + "_v"] = opt.m, opt.v
             z[name + "_t"] = np.array(opt.t)
         if buffer:
             D, n = self.buffer, self.buffer.size
@@ -329,8 +328,8 @@ class DDPG:
                 _fill(getattr(agent, name).theta, z[name], name)
             for name in ("actor_opt", "critic_opt"):
                 opt = getattr(agent, name)
-                _fill(opt.m["theta"], z[name + "_m"], name + "_m")
-                _fill(opt.v["theta"], z[name + "_v"], name + "_v")
+                _fill(opt.m, z[name + "_m"], name + "_m")
+                _fill(opt.v, z[name + "_v"], name + "_v")
                 opt.t = int(z[name + "_t"])
             agent.steps = int(z["steps"])
             agent.rng.bit_generator.state = json.loads(str(z["rng_state"]))

@@ -62,8 +62,8 @@ def actor_first():
         y = self.target(r, s2, d)
         actor_loss = self.actor_grads(s)                  # through the critic before its step
         critic_loss, q_mean = self.critic_grads(s, a, y)
-        self.critic_opt.step({"theta": self.critic.dtheta})
-        self.actor_opt.step({"theta": self.actor.dtheta})
+        self.critic_opt.step(self.critic.dtheta)
+        self.actor_opt.step(self.actor.dtheta)
         dd.soft_update(self.critic_targ.theta, self.critic.theta, self.tau)
         dd.soft_update(self.actor_targ.theta, self.actor.theta, self.tau)
         self.steps += 1

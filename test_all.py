@@ -517,21 +517,20 @@ def test_actor_gradient_eq4_through_critic():
 
 def test_adam_two_steps_by_hand():
     w = np.array([1.0, -3.0])
-    opt = Adam({"w": w}, lr=0.1)
-    assert opt.m.keys() == opt.v.keys() == {"w"}
-    opt.step({"w": np.array([2.0, 0.5])})
+    opt = Adam(w, lr=0.1)
+    opt.step(np.array([2.0, 0.5]))
     # element 0, t = 1: m = 0.1 * 2 = 0.2, v = 0.001 * 4 = 0.004, alpha = 0.1 sqrt(0.001) / 0.1
     p1 = 1.0 - 0.1 * math.sqrt(0.001) / 0.1 * 0.2 / (math.sqrt(0.004) + 1e-7)
     assert abs(w[0] - p1) < 1e-15 and abs(p1 - 0.9000001581) < 1e-10
-    opt.step({"w": np.array([-1.0, 0.5])})
+    opt.step(np.array([-1.0, 0.5]))
     # t = 2: m = 0.9 * 0.2 - 0.1 = 0.08, v = 0.999 * 0.004 + 0.001 = 0.004996;
     # m / (1 - 0.81) = 0.42105, v / (1 - 0.998001) = 2.49925: step 0.1 * 0.42105 / 1.58090
     p2 = p1 - 0.1 * math.sqrt(1 - 0.999 ** 2) / (1 - 0.9 ** 2) * 0.08 / (math.sqrt(0.004996) + 1e-7)
     assert abs(w[0] - p2) < 1e-15 and abs(p2 - 0.8733664918) < 1e-10
     # element 1, constant gradient: each bias-corrected step is lr (less an eps-sized bit)
     assert abs(w[1] - (-3.2)) < 2e-6 and w[1] > -3.2
-    assert opt.t == 2 and abs(opt.m["w"][0] - 0.08) < 1e-15
-    assert abs(opt.v["w"][0] - 0.004996) < 1e-15
+    assert opt.t == 2 and abs(opt.m[0] - 0.08) < 1e-15
+    assert abs(opt.v[0] - 0.004996) < 1e-15
 
 
 def test_soft_update_eq5_eq6_and_targets_untouched_by_critic_step():
@@ -543,7 +542,7 @@ def test_soft_update_eq5_eq6_and_targets_untouched_by_critic_step():
     fill(ag, 20, rng)
     critic_targ0, actor_targ0 = ag.critic_targ.theta.copy(), ag.actor_targ.theta.copy()
     ag.critic_grads(rng.standard_normal((8, 3)), rng.uniform(0, 1, (8, 2)), np.ones((8, 1)))
-    ag.critic_opt.step({"theta": ag.critic.dtheta})
+    ag.critic_opt.step(ag.critic.dtheta)
     assert np.array_equal(ag.critic_targ.theta, critic_targ0)       # the gradient step spares it
     assert not np.array_equal(ag.critic.theta, critic_targ0)
     ag.learn()
@@ -608,7 +607,7 @@ def test_save_load_round_trip(tmp_path):
     assert ag.learn() == ag2.learn()
     for name in ("actor", "critic", "actor_targ", "critic_targ"):
         assert np.array_equal(getattr(ag, name).theta, getattr(ag2, name).theta), name
-    assert np.array_equal(ag.critic_opt.v["theta"], ag2.critic_opt.v["theta"])
+    assert np.array_equal(ag.critic_opt.v, ag2.critic_opt.v)
     assert ag.actor_opt.t == ag2.actor_opt.t == 4
     ag.save(path)                                                      # no buffer: it starts empty
     assert len(DDPG.load(path).buffer) == 0 and DDPG.load(path).meta == {}
@@ -655,7 +654,7 @@ def test_float32_agent():
         assert net.theta.dtype == net.dtheta.dtype == np.float32
         assert all(p.dtype == np.float32 for p in [*net.params.values(), *net.grads.values()])
     for opt in (ag.actor_opt, ag.critic_opt):
-        assert opt.m["theta"].dtype == opt.v["theta"].dtype == np.float32
+        assert opt.m.dtype == opt.v.dtype == np.float32
     assert ag.buffer.data.dtype == np.float32 and ag.obs_scale.dtype == np.float32
     s, a, r, s2, d = ag.buffer.sample(32, rng)
     y, (hs, z, _) = ag.actor.forward(s)
@@ -2304,7 +2303,7 @@ def test_each_silent_bug_changes_exactly_the_line_it_names(monkeypatch, tmp_path
     fill(twin, 20, np.random.default_rng(7))
     ag.learn()
     twin.actor_grads(twin.buffer.sample(twin.batch_size, twin.rng)[0])   # the critic before its step
-    assert np.allclose(ag.actor_opt.m["theta"], (1 - dd.ADAM_BETA1) * twin.actor.dtheta, rtol=1e-12)
+    assert np.allclose(ag.actor_opt.m, (1 - dd.ADAM_BETA1) * twin.actor.dtheta, rtol=1e-12)
 
 
 # =================================================================================
