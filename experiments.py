@@ -67,11 +67,14 @@ EXPERIMENTS = {
     "paper-10m": (["--preset", "paper", "--episodes", "1000000", "--decisions", "10000000",
                    "--noise-switch", "10000", "--eval-every", "250", "--checkpoint-every", "500"], (0,),
                   "VI: does the paper's failure survive ten million decisions?"),
-    # the real room: what the flow deck and pillars in training buy (the robust preset has both)
+    # the real room: what the flow deck, pillars in training (the robust preset has both) and
+    # Table I's minibatch buy in its 15 minutes
     "robust-no-flow": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                        "does the robust preset need its flow deck?"),
     "robust-no-pillars": (["--preset", "robust", "--world", "real-room-no-pillars"], (0, 1),
                           "does the robust preset need pillars in training?"),
+    "robust-batch-128": (["--preset", "robust", "--batch-size", "128", "--episodes", "10000"], (0, 1),
+                         "does Table I's minibatch of 128 buy the real room more in its 15 minutes?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes
 for _bug in silent_bugs.BUGS:

@@ -38,6 +38,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust": "the robust preset: the real room, the flow deck",
     "robust-no-flow": "the robust preset without the flow deck",
     "robust-no-pillars": "the robust preset without pillars in training",
+    "robust-batch-128": "the robust preset with a minibatch of 128",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_LETTERS = {"tau-reversed": "A", "state-not-advanced": "B", "no-done-mask": "C", "actor-first": "D",
@@ -540,9 +541,9 @@ def results_page(results, figures):
             f"`stress.py` ({stress.STRESS_FLIGHTS} starts each); its bar, `stress.py: REAL_ROOM_BAR` and "
             "the nominal bar, row by row:\n\n<!-- report: real-room bar -->\n"
             + real_room_bar_table(results["robust"]) + "\n\n"
-            "What the real room costs on a calm day against the improved preset, and what the flow deck "
-            "and the pillars in training buy, where their experiments have run (`python experiments.py "
-            "NAME` for each row). A count per seed of "
+            "What the real room costs on a calm day against the improved preset, and what the flow deck, "
+            "the pillars in training and Table I's minibatch buy, where their experiments have run "
+            "(`python experiments.py NAME` for each row). A count per seed of "
             f"{stress.STRESS_FLIGHTS} contact-free flights; \"worst single variation\" is the fewest over "
             "the single rows of the bar; the calm columns are the 10 Table III starts:\n\n"
             "<!-- report: real room -->\n" + real_room_table(results))
