@@ -75,6 +75,9 @@ EXPERIMENTS = {
                           "does the robust preset need pillars in training?"),
     "robust-batch-128": (["--preset", "robust", "--batch-size", "128", "--episodes", "10000"], (0, 1),
                          "does Table I's minibatch of 128 buy the real room more in its 15 minutes?"),
+    "robust-batch-128-more-pillars": (["--preset", "robust", "--batch-size", "128", "--episodes", "10000",
+                                       "--world", "real-room-more-pillars"], (0, 1),
+                                      "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes
 for _bug in silent_bugs.BUGS:

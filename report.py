@@ -39,6 +39,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-no-flow": "the robust preset without the flow deck",
     "robust-no-pillars": "the robust preset without pillars in training",
     "robust-batch-128": "the robust preset with a minibatch of 128",
+    "robust-batch-128-more-pillars": "the robust preset with a minibatch of 128 and 4 to 12 pillars",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_LETTERS = {"tau-reversed": "A", "state-not-advanced": "B", "no-done-mask": "C", "actor-first": "D",

@@ -47,6 +47,7 @@ WORLDS = {
 }
 WORLDS["real-room"] = dict(WORLDS["randomised"], pillars=(0, 8), pillar_radius=(0.1, 0.3), room=(3.0, 7.0))
 WORLDS["real-room-no-pillars"] = dict(WORLDS["real-room"], pillars=(0, 0))   # an ablation: no pillars
+WORLDS["real-room-more-pillars"] = dict(WORLDS["real-room"], pillars=(4, 12))   # more, never fewer than 4
 # One datasheet's worth of sensor noise, per reading. IMU: InvenSense MPU-6000/6050
 # product specification, at its 100 Hz filter setting: gyro total RMS noise 0.05 deg/s;
 # accelerometer noise density 400 ug/sqrt(Hz), so 4 mg RMS over 100 Hz. Biases: a flight
