@@ -331,8 +331,7 @@ class QuadEnv:
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
         self._u_prev, self._seen_prev = np.array(state["u_prev"]), np.array(state["ranges_prev"])
         self._rate, self._flow = np.array(state["range_rate"]), state["flow"]
-        qvel = self.data.qvel.copy()                 # world velocity, body rates
-        self._last_info = {"pos": self.data.qpos[0:3].copy(), "vel": qvel[0:3], "angvel": qvel[3:6]}
+        self._last_info = dict(zip(("pos", "vel", "angvel"), self._kinematics()))
         self.np_random = np.random.default_rng()
         if state["rng"] is not None:
             self.np_random.bit_generator.state = state["rng"]
@@ -425,6 +424,12 @@ class QuadEnv:
         v = d.qvel
         return bool(np.dot(v, v) < 1e12)  # False for NaN too
 
+    def _kinematics(self):
+        """pos (3,) m and vel (3,) m/s in the world frame, angvel (3,) rad/s in the body frame:
+        copies of the current state (qvel copied once, its two halves views of the copy)."""
+        qvel = self.data.qvel.copy()
+        return self.data.qpos[0:3].copy(), qvel[0:3], qvel[3:6]
+
     def _paper_reward_inside(self):
         """eq. (10) of a physics step inside a decision (no contact there): info["paper_reward"],
         the yardstick of every controller whatever reward it trains on, sums these."""
@@ -503,8 +508,7 @@ class QuadEnv:
         if unstable:  # the physics holds NaN: report where it last was
             pos, vel, angvel = (self._last_info[k] for k in ("pos", "vel", "angvel"))
         else:
-            qvel = self.data.qvel.copy()             # one copy: world velocity, body rates
-            pos, vel, angvel = self.data.qpos[0:3].copy(), qvel[0:3], qvel[3:6]
+            pos, vel, angvel = self._kinematics()
         paper = paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY)   # eq. (10)
         terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u.tolist(),
                                   self._u_prev.tolist())

@@ -32,6 +32,8 @@ import stress
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 IMPROVED = ["--preset", "improved"]
+# the cheaper update reaches the robust preset's 2000 episodes early: uncapped, its 15 minutes bind
+ROBUST_BATCH_128 = ["--preset", "robust", "--batch-size", "128", "--episodes", "10000"]
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset with one thing put back as the paper had it (README, "Departures");
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -73,10 +75,9 @@ EXPERIMENTS = {
                        "does the robust preset need its flow deck?"),
     "robust-no-pillars": (["--preset", "robust", "--world", "real-room-no-pillars"], (0, 1),
                           "does the robust preset need pillars in training?"),
-    "robust-batch-128": (["--preset", "robust", "--batch-size", "128", "--episodes", "10000"], (0, 1),
+    "robust-batch-128": (ROBUST_BATCH_128, (0, 1),
                          "does Table I's minibatch of 128 buy the real room more in its 15 minutes?"),
-    "robust-batch-128-more-pillars": (["--preset", "robust", "--batch-size", "128", "--episodes", "10000",
-                                       "--world", "real-room-more-pillars"], (0, 1),
+    "robust-batch-128-more-pillars": (ROBUST_BATCH_128 + ["--world", "real-room-more-pillars"], (0, 1),
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes

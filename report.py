@@ -44,11 +44,11 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_LETTERS = {"tau-reversed": "A", "state-not-advanced": "B", "no-done-mask": "C", "actor-first": "D",
                "no-target-networks": "E"}    # the walkthrough's names for the bugs' curves: a fixed shuffle
-OPEN_QUESTIONS = {   # experiment: the paper's question it answers (V.C, VI)
-    "paper-velocity": "the paper's setup, velocity penalties added (V.C)",
-    "paper-10m": "the paper's setup, ten million decisions (VI)",
-    "ppo-paper": "PPO on the paper's MDP, our DDPG's budget (VI)",
-    "ppo-improved": "PPO on the improved preset's MDP, our DDPG's budget (VI)",
+OPEN_QUESTIONS = {   # experiment (the paper's question it answers): our DDPG's run it is read beside
+    "paper-velocity": "paper",   # the paper's setup, velocity penalties added (V.C)
+    "paper-10m": "paper",        # the paper's setup, ten million decisions (VI)
+    "ppo-paper": "paper",        # PPO on the paper's MDP, our DDPG's budget (VI)
+    "ppo-improved": "improved",  # PPO on the improved preset's MDP, our DDPG's budget (VI)
 }
 
 
@@ -288,6 +288,11 @@ def bugs_table(results, names):
 IN_CLASS_MINUTES = 5    # an exercise whose runs take at most this long on one core is run in class
 
 
+def command_of(results, name):
+    """The command that makes results/NAME.json: the one the file names, else its experiment's."""
+    return results[name].get("command", f"python experiments.py {name}")
+
+
 def exercise_plan(results, exercises):
     """How long each exercise of the walkthrough takes: its experiments' runs, one core, and
     whether it fits in class. exercises: [(number, title, [experiment names])]."""
@@ -298,19 +303,20 @@ def exercise_plan(results, exercises):
             continue
         minutes = sum(s["wall_minutes"] for n in have for s in results[n]["seeds"])
         runs = sum(len(results[n]["seeds"]) for n in have)
-        commands = ", ".join(f"`{results[n].get('command', f'python experiments.py {n}')}`" for n in have)
+        commands = ", ".join(f"`{command_of(results, n)}`" for n in have)
         rows.append([str(number), title, commands, str(runs), f"{minutes:.0f}",
                      "in class" if minutes <= IN_CLASS_MINUTES else "homework"])
     return markdown(["exercise", "question", "command", "runs", "minutes on one core", "when"], rows)
 
 
 def open_question_rows(results):
-    """The rows of the open questions' table: the paper's run, then each question's experiment,
-    our DDPG's improved runs just before PPO on the same MDP; [] before any has run."""
-    questions = [n for n in OPEN_QUESTIONS if n in results]
-    if "ppo-improved" in questions:
-        questions.insert(questions.index("ppo-improved"), "improved")
-    return ["paper", *questions] if questions else []
+    """The rows of the open questions' table: each question's experiment that has run, after the
+    run of our DDPG it is read beside (OPEN_QUESTIONS); [] before any has run."""
+    rows = []
+    for name, beside in OPEN_QUESTIONS.items():
+        if name in results:
+            rows += [beside] * (beside not in rows) + [name]
+    return rows
 
 
 def report_tables(results):
