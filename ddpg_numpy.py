@@ -5,7 +5,6 @@ MuJoCo: it sees observation vectors of size S and acts with vectors of size A.""
 import json
 import math
 import os
-import tempfile
 import zipfile
 
 import numpy as np
@@ -66,7 +65,10 @@ class MLP:
         self.L = len(self.sizes) - 1
         # All parameters in one flat vector, params[...] views into it: Adam and the soft
         # update then treat a whole network as one array, and a checkpoint stores one array.
-        pairs = list(zip(self.sizes[:-1], self.sizes[1:]))
+        # Keras DDPG example init: Glorot uniform weights, zero biases; the actor's last
+        # weights U(-last_init, last_init) so that its first outputs sit near zero. Drawn in
+        # Keras's (n_out, n_in) shape, then transposed.
+        pairs, rng = list(zip(self.sizes[:-1], self.sizes[1:])), np.random.default_rng(seed)
         self.theta = np.zeros(sum(m * n + n for m, n in pairs), self.dtype)
         self.dtheta = np.zeros_like(self.theta)                       # dL/dtheta, same layout
         self.params, self.grads, i = {}, {}, 0
@@ -76,15 +78,10 @@ class MLP:
                 self.params[key] = self.theta[i:i + size].reshape(shape)
                 self.grads[key] = self.dtheta[i:i + size].reshape(shape)
                 i += size
+            self.params[f"W{l}"][...] = glorot_uniform(rng, m, n, self.dtype).T
         # the same views as (W, b) pairs in layer order, for the loops of forward and backward
         self.layers = [(self.params[f"W{l}"], self.params[f"b{l}"]) for l in range(1, self.L + 1)]
         self.dlayers = [(self.grads[f"W{l}"], self.grads[f"b{l}"]) for l in range(1, self.L + 1)]
-        # Keras DDPG example init: Glorot uniform weights, zero biases; the actor's last
-        # weights U(-last_init, last_init) so that its first outputs sit near zero. Drawn in
-        # Keras's (n_out, n_in) shape, then transposed.
-        rng = np.random.default_rng(seed)
-        for l, (m, n) in enumerate(pairs, start=1):
-            self.params[f"W{l}"][...] = glorot_uniform(rng, m, n, self.dtype).T
         if last_init is not None:
             m, n = pairs[-1]
             self.params[f"W{self.L}"][...] = rng.uniform(-last_init, last_init, (n, m)).T
@@ -292,18 +289,17 @@ class DDPG:
             D, n = self.buffer, self.buffer.size
             z.update(buffer_s=D.s[:n], buffer_a=D.a[:n], buffer_r=D.r[:n], buffer_s2=D.s2[:n],
                      buffer_d=D.d[:n], buffer_ptr=np.array(D.ptr), buffer_size=np.array(n))
-        folder = os.path.dirname(os.path.abspath(path))
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".tmp_", delete=False) as f:
-            try:
+        tmp = os.path.join(os.path.dirname(os.path.abspath(path)), ".tmp_" + os.path.basename(path))
+        try:
+            with open(tmp, "wb") as f:
                 np.savez(f, **z)                   # a file object: numpy appends no .npz
                 f.flush()
                 os.fsync(f.fileno())
-            except BaseException:
-                f.close()
-                os.unlink(f.name)
-                raise
-        os.chmod(f.name, 0o644)                   # tempfile makes 0600; a checkpoint is shared
-        os.replace(f.name, path)                   # atomic: the old file or the new, never half
+            os.replace(tmp, path)                  # atomic: the old file or the new, never half
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
 
     @classmethod
     def load(cls, path):
