@@ -5,6 +5,7 @@ MuJoCo: it sees observation vectors of size S and acts with vectors of size A.""
 import json
 import math
 import os
+import tempfile
 import zipfile
 
 import numpy as np
@@ -289,17 +290,18 @@ class DDPG:
             D, n = self.buffer, self.buffer.size
             z.update(buffer_s=D.s[:n], buffer_a=D.a[:n], buffer_r=D.r[:n], buffer_s2=D.s2[:n],
                      buffer_d=D.d[:n], buffer_ptr=np.array(D.ptr), buffer_size=np.array(n))
-        tmp = os.path.join(os.path.dirname(os.path.abspath(path)), ".tmp_" + os.path.basename(path))
-        try:
-            with open(tmp, "wb") as f:
+        folder = os.path.dirname(os.path.abspath(path))
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".tmp_", delete=False) as f:
+            try:
                 np.savez(f, **z)                   # a file object: numpy appends no .npz
                 f.flush()
                 os.fsync(f.fileno())
-            os.replace(tmp, path)                  # atomic: the old file or the new, never half
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+            except BaseException:
+                f.close()
+                os.unlink(f.name)
+                raise
+        os.chmod(f.name, 0o644)                   # tempfile makes 0600; a checkpoint is shared
+        os.replace(f.name, path)                   # atomic: the old file or the new, never half
 
     @classmethod
     def load(cls, path):

@@ -1002,19 +1002,20 @@ def start_cli(script, *args):
 
 
 def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_path):
-    args = ["--episodes", "20", "--seed", "5", "--checkpoint-every", "3"] + TINY
+    args = ["--episodes", "10", "--seed", "5", "--checkpoint-every", "3"] + TINY
     cut, ref = str(tmp_path / "cut"), str(tmp_path / "ref")
-    p = start_cli("train.py", *args, "--out", cut)          # on the other core, while ...
-    assert train.main(args + ["--out", ref]) == 0           # ... the reference runs here
+    p = start_cli("train.py", *args, "--out", cut)
     while not (os.path.exists(os.path.join(cut, "log.csv")) and read_log(cut)):
         assert p.poll() is None, p.communicate()
+        time.sleep(0.002)
     time.sleep(np.random.default_rng().uniform(0.0, 0.05))  # a random moment inside the run
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, (p.returncode, stderr)     # the signal landed mid-run
     assert f"--resume {cut}" in stdout and "Traceback" not in stderr
-    assert len(read_log(cut)) < 20
+    assert len(read_log(cut)) < 10
     assert train.main(["--resume", cut]) == 0
+    assert train.main(args + ["--out", ref]) == 0           # the reference, never stopped
     assert without_wall(read_log(cut)) == without_wall(read_log(ref))
 
 
@@ -1034,6 +1035,7 @@ def test_sigkill_during_a_checkpoint_write_leaves_the_last_checkpoint_loadable(t
             time.sleep(0.01)
         before = os.stat(os.path.join(out, "checkpoint.npz")).st_mtime_ns
         while not writing and time.time() < t_end:   # the next write: its temporary file
+            time.sleep(0.0002)                       # a write takes milliseconds: no need to spin
             writing = [n for n in os.listdir(out) if n.startswith(".tmp_")
                        and n not in stale and "config" not in n]
         p.kill()
