@@ -7,7 +7,9 @@ floor it is measured against:
    and against its own physics alone (mj_step2, mj_step1, the accelerometer's stage) in the
    states it visits;
 2. DDPG.learn() against its numpy-call floor: the same matrix products and tanh calls
-   timed alone, at the paper's sizes and the improved preset's;
+   timed alone, at the paper's sizes and the improved preset's; and against the
+   column-major ddpg_numpy.py of commit ad03773 that the readable one replaced (git show),
+   the two timed in turn in this one process on the same transitions;
 3. the training loop of train.py (the improved preset) against the sum of its parts
    (env.step, act, remember and learn every --update-every decisions, each timed alone);
 4. time to a policy against that floor: the decisions after which each seed of
@@ -27,6 +29,7 @@ import subprocess
 import sys
 import time
 import timeit
+import types
 
 import mujoco
 import numpy as np
@@ -38,6 +41,7 @@ import train
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 A, H = 4, dd.HIDDEN[0]
+COLUMN_MAJOR = "ad03773"   # the commit whose column-major ddpg_numpy.py the readable one replaced
 PRESETS = {"paper": dict(train.PAPER, reward="paper"), "improved": dict(train.IMPROVED, reward="improved")}
 
 
@@ -112,6 +116,38 @@ def floor_us(S, B, dtype):
     x = N(B, H)
     calls = [lambda a=a, b=b: np.dot(a, b) for a, b in products] + [lambda: np.tanh(x)] * 10
     return sum(median_us(c, 300, 5) for c in calls)
+
+
+def ddpg_at(commit):
+    """ddpg_numpy.py as it was at a commit, as a module; None where git or the commit is missing."""
+    try:
+        p = subprocess.run(["git", "show", f"{commit}:ddpg_numpy.py"], cwd=HERE, capture_output=True, text=True)
+    except OSError:
+        return None
+    if p.returncode:
+        return None
+    module = types.ModuleType(f"ddpg_numpy_{commit}")
+    exec(compile(p.stdout, f"{commit}:ddpg_numpy.py", "exec"), module.__dict__)
+    return module
+
+
+def learn_side_by_side_us(old, S, B, rounds=9):
+    """Median us per learn() of this ddpg_numpy and of `old`, float32, the improved preset's
+    tanh actor, the same transitions, the two timed in turn so that both see the same load."""
+    agents = []
+    for module in (dd, old):
+        agent, rng = module.DDPG(S, A, batch_size=B, dtype=np.float32, actor_out="tanh", act_low=-1.0), \
+            np.random.default_rng(1)
+        for _ in range(2 * B):
+            agent.remember(rng.standard_normal(S), rng.uniform(-1, 1, A), rng.standard_normal(),
+                           rng.standard_normal(S), rng.random() < 0.05)
+        agent.learn()                                     # warm-up
+        agents.append(agent)
+    times = [[], []]
+    for _ in range(rounds):
+        for t, agent in zip(times, agents):
+            t.append(timeit.timeit(agent.learn, number=50) / 50 * 1e6)
+    return float(np.median(times[0])), float(np.median(times[1]))
 
 
 def loop_us(cfg, steps):
@@ -189,6 +225,13 @@ def measure(steps, tests):
         r[f"learn_us_{name}"], r[f"floor_us_{name}"] = learn, floor
         rows.append([f"2. learn() float32, S = {S}, B = {B}", f"{learn:.0f} us",
                      f"{learn / floor:.2f} x its numpy-call floor ({floor:.0f} us)"])
+        old = ddpg_at(COLUMN_MAJOR)
+        if old is not None:
+            now, then = learn_side_by_side_us(old, S, B)
+            r[f"learn_vs_{COLUMN_MAJOR}_us_{name}"] = [now, then]
+            rows.append([f"2. learn() float32, S = {S}, B = {B}, in turn with {COLUMN_MAJOR}",
+                         f"{now:.0f} us", f"{now / then:.2f} x the column-major code of {COLUMN_MAJOR} "
+                         f"({then:.0f} us)"])
     cfg = PRESETS["improved"]
     loop, shares = loop_us(cfg, steps)
     alone = parts_alone_us(cfg)

@@ -643,6 +643,24 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
             DDPG.load(str(tmp_path / p))
 
 
+def test_the_column_major_code_bench_py_times_against_learns_the_same_function():
+    import bench
+    old = bench.ddpg_at(bench.COLUMN_MAJOR)
+    if old is None:
+        pytest.skip(f"no git history with commit {bench.COLUMN_MAJOR} here")
+    agents, s = [], np.random.default_rng(5).standard_normal(7)
+    for module in (dd, old):
+        ag = module.DDPG(7, 4, seed=3, batch_size=16, actor_out="tanh", act_low=-1.0)
+        fill(ag, 40, np.random.default_rng(1))
+        for _ in range(5):
+            ag.learn()
+        agents.append(ag)
+    assert np.allclose(agents[0].act(s), agents[1].act(s), rtol=0, atol=1e-12)
+    assert not np.allclose(agents[0].act(s), DDPG(7, 4, seed=3, actor_out="tanh", act_low=-1.0).act(s))
+    now, then = bench.learn_side_by_side_us(old, 7, 16, rounds=1)
+    assert now > 0 and then > 0
+
+
 def test_float32_agent():
     rng = np.random.default_rng(7)
     ag = DDPG(29, 4, seed=1, batch_size=32, dtype=np.float32, actor_out="tanh", act_low=-1.0,
