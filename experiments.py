@@ -59,8 +59,8 @@ EXPERIMENTS = {
     "no-memory": (IMPROVED + ["--obs-extras", ""], (0, 1), "the paper's 29 inputs, no memory"),
     "no-curriculum": (IMPROVED + ["--curriculum", "0"], (0, 1), "Table II starts from the first episode"),
     "buffer-50k": (IMPROVED + ["--buffer-size", "50000"], (0, 1), "the paper's 50,000 buffer"),
-    "paper-batch": (IMPROVED + ["--batch-size", "128"], (0, 1, 2, 3, 4),
-                    "the paper's minibatch of 128: a cheaper update, a policy as soon?"),
+    "batch-256": (IMPROVED + ["--batch-size", "256"], (0, 1, 2, 3, 4),
+                  "a minibatch of 256: does twice the rows per update buy a surer policy?"),
     "layout-b": (IMPROVED + ["--layout", "b"], (0, 1, 2), "is layout B (Fig. 3b) worse?"),
     # the paper's open questions (V.C, VI)
     "paper-velocity": (["--preset", "paper", "--reward", "paper-velocity", "--episodes", "2000",
@@ -80,9 +80,11 @@ EXPERIMENTS = {
     "robust-batch-128-more-pillars": (ROBUST_BATCH_128 + ["--world", "real-room-more-pillars"], (0, 1),
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
 }
-# silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes
+# silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes, with
+# a minibatch of 256 (what a bug does to the curves is the lesson, not B)
 for _bug in silent_bugs.BUGS:
-    EXPERIMENTS[f"bug-{_bug}"] = (IMPROVED + ["--episodes", "1000"], (0, 1, 2), f"which curves does {_bug} give?")
+    EXPERIMENTS[f"bug-{_bug}"] = (IMPROVED + ["--batch-size", "256", "--episodes", "1000"], (0, 1, 2),
+                                  f"which curves does {_bug} give?")
 PROGRAMS = {f"bug-{b}": ["silent_bugs.py", b] for b in silent_bugs.BUGS}
 EVALUATION = {"smoke": {"test": 2, "wall": 2}}   # flights of its evaluation, where not evaluate.EPISODES
 STRESSED = tuple(report.REAL_ROOM)   # their kept policies fly stress.py's worlds too (the real-room tables)

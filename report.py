@@ -27,10 +27,10 @@ DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "D
     "no-memory": "the paper's 29 inputs, no memory",
     "no-curriculum": "Table II starts from the first episode",
     "buffer-50k": "a 50,000 replay buffer",
-    "paper-batch": "a minibatch of 128",
     "last": "the last policy instead of the best (the improved runs)",
 }
-CHANGES = {**DEPARTURES, "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
+CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
+           "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
            "robust": "the robust preset: the real room (a world that varies, pillars, other rooms), "
                      "the flow deck"}
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
@@ -42,6 +42,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-batch-128-more-pillars": "the robust preset with a minibatch of 128 and 4 to 12 pillars",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
+BUG_REFERENCE = "batch-256"   # the bugs' runs without a bug: the same flags (experiments.py)
 BUG_LETTERS = {"tau-reversed": "A", "state-not-advanced": "B", "no-done-mask": "C", "actor-first": "D",
                "no-target-networks": "E"}    # the walkthrough's names for the bugs' curves: a fixed shuffle
 OPEN_QUESTIONS = {   # experiment (the paper's question it answers): our DDPG's run it is read beside
@@ -141,8 +142,9 @@ DEPARTURE_HEADER = ["change from the improved preset", "experiment", "seeds", "T
                     "tilt (deg)", "yaw rate (deg/s)", "wall contact-free", "run (min)", "passes the bar"]
 
 
-def departures_table(results, names=("improved", *DEPARTURES)):
-    """The improved preset, then each ablation: what putting one setting back costs."""
+def departures_table(results, names=("improved", *DEPARTURES, "batch-256")):
+    """The improved preset, then each ablation (what putting one setting back costs or buys),
+    then a minibatch twice Table I's."""
     rows = []
     for name in [n for n in names if results_file_of(n) in results]:
         c = row_cells(results, name)
@@ -417,11 +419,12 @@ def save_report_figures(results, out):
         fig.tight_layout()
         paths.append(evaluate.savefig(fig, out, "ablations.png"))
     bugs = [b for b in BUG_LETTERS if f"bug-{b}" in results]
-    if bugs and "improved" in trained:
+    if bugs and BUG_REFERENCE in trained:
         fig, axes = plt.subplots(1, 2, figsize=(13, 5), squeeze=False)
         for ax, (key, ylabel) in zip(axes[0], (("survived", "validation flights survived (of 10)"),
                                                 ("paper_return", "eq. (10) return per validation flight"))):
-            seed_curves(ax, results["improved"], key, "steps", "0.6", "no bug: the improved preset")
+            seed_curves(ax, results[BUG_REFERENCE], key, "steps", "0.6",
+                        f"no bug: the improved preset with a minibatch of 256 ({BUG_REFERENCE})")
             for k, bug in enumerate(sorted(bugs, key=BUG_LETTERS.get)):
                 seed_curves(ax, results[f"bug-{bug}"], key, "steps", plt.cm.tab10(k), f"bug {BUG_LETTERS[bug]}")
             ax.set(xlabel="environment steps (decisions)", ylabel=ylabel)
@@ -521,7 +524,7 @@ def results_page(results, figures):
             "## What each departure buys\n\n"
             "Each row is the improved preset with one setting put back as the paper had it, "
             "`python experiments.py NAME`. \"The last policy\" is the improved runs' `checkpoint.npz` "
-            "instead of their `best.npz`.\n\n"
+            "instead of their `best.npz`; the last row doubles Table I's minibatch instead.\n\n"
             "<!-- report: departures -->\n" + departures_table(results) + "\n\n"
             f"![each departure against the improved preset]({figures}/ablations.png)")
     if has("improved", "layout-b"):
@@ -598,7 +601,7 @@ WALKTHROUGH_EXERCISES = [   # (number, question, its experiments) of WALKTHROUGH
     (5, "Are the paper's learning rates too large?", ["paper-lr"]),
     (6, "Does the drone need a memory?", ["no-memory"]),
     (7, "Why a curriculum?", ["no-curriculum"]),
-    (8, "Are Table I's buffer and minibatch too small?", ["buffer-50k", "paper-batch"]),
+    (8, "Are Table I's buffer and minibatch too small?", ["buffer-50k", "batch-256"]),
     (9, "Keep the last policy or the best?", []),
     (10, "Is layout B worse?", ["layout-b"]),
     (11, "What does robustness cost on a calm day?", ["robust"]),

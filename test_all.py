@@ -1780,7 +1780,7 @@ def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its
     assert robust["world"] == "real-room" and robust["reward"] == "improved"
     changed = {k for k, v in robust.items() if train.IMPROVED.get(k) != v}
     assert changed == {"world", "world_ramp", "hover_authority", "obs_extras", "actor_lr", "critic_lr",
-                       "preset", "noise_switch", "stop_after", "max_minutes"}   # the width of Table I
+                       "batch_size", "preset", "noise_switch", "stop_after", "max_minutes"}   # the width of Table I
     assert "range_rate" in robust["obs_extras"] and robust["hover_authority"] > quadenv.HOVER_AUTHORITY
     by_reward = train.new_config(train.parse_args(["--reward", "improved"])[1])
     by_preset = train.new_config(train.parse_args(["--preset", "improved"])[1])

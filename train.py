@@ -48,7 +48,7 @@ SETTINGS = {
     "actor_out": ("clip", "tanh", "actor output: clip (linear, clipped: Fig. 4), tanh or sigmoid"),
     "hidden": (",".join(map(str, dd.HIDDEN)),) * 2 + ("hidden layer sizes (Table I)",),
     "buffer_size": (dd.BUFFER_SIZE, 200_000, "replay buffer capacity |D| (Table I)"),
-    "batch_size": (dd.BATCH_SIZE, 256, "minibatch B (Table I)"),
+    "batch_size": (dd.BATCH_SIZE, dd.BATCH_SIZE, "minibatch B (Table I)"),
     "actor_lr": (dd.ACTOR_LR, 1e-4, "actor Adam step size (Table I)"),
     "critic_lr": (dd.CRITIC_LR, 1e-3, "critic Adam step size (Table I)"),
     "gamma": (dd.GAMMA, dd.GAMMA, "discount, eq. (3) (Table I)"),
@@ -89,6 +89,7 @@ ROBUST = dict(IMPROVED, world="real-room",   # wind, gusts, mass, thrust, lag, n
               hover_authority=0.25,        # a 25 % heavier drone with weak rotors hovers at 0.47
               obs_extras="prev_action,range_delta,range_rate,flow",   # a smoothed range rate; the flow deck
               actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
+              batch_size=256,              # twice the rows per update (robust-batch-128: 128)
               stop_after=0, max_minutes=15.0)   # the whole ramp and more: 15 minutes, the best kept
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
