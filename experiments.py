@@ -79,6 +79,8 @@ EXPERIMENTS = {
                          "does Table I's minibatch of 128 buy the real room more in its 15 minutes?"),
     "robust-batch-128-more-pillars": (ROBUST_BATCH_128 + ["--world", "real-room-more-pillars"], (0, 1),
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
+    "robust-uncapped": (["--preset", "robust", "--episodes", "10000"], (0, 1),
+                        "does the robust preset stop at its 2000 episodes still learning? its 15 minutes bind"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes, with
 # a minibatch of 256 (what a bug does to the curves is the lesson, not B)
