@@ -115,6 +115,7 @@ def row_cells(results, name):
             "speed": spread([t["mean_speed"] for t in test], "{:.2f}"),
             "wall": counts(wall),
             "minutes": spread([s["wall_minutes"] for s in result["seeds"]]) if trained else "-",
+            "decisions": spread([s["steps"] / 1000 for s in result["seeds"]], "{:.0f}") if trained else "-",
             "bar": f"{sum(passes_bar(t, w) for t, w in zip(test, wall))} of {len(test)}"}
 
 
@@ -140,7 +141,8 @@ def results_table(results, names=(*BASELINES, *RESULT_ROWS)):
 
 
 DEPARTURE_HEADER = ["change from the improved preset", "experiment", "seeds", "Table III survived",
-                    "tilt (deg)", "yaw rate (deg/s)", "wall contact-free", "run (min)", "passes the bar"]
+                    "tilt (deg)", "yaw rate (deg/s)", "wall contact-free", "run (min)", "run (thousand decisions)",
+                    "passes the bar"]
 
 
 def departures_table(results, names=("improved", *DEPARTURES, "batch-256")):
@@ -151,7 +153,7 @@ def departures_table(results, names=("improved", *DEPARTURES, "batch-256")):
         c = row_cells(results, name)
         what = "nothing: the improved preset" if name == "improved" else CHANGES[name]
         rows.append([what, f"`{name}`", c["seeds"], c["survived"], c["tilt"], c["yaw"], c["wall"],
-                     c["minutes"], c["bar"]])
+                     c["minutes"], c["decisions"], c["bar"]])
     return markdown(DEPARTURE_HEADER, rows)
 
 
@@ -525,7 +527,9 @@ def results_page(results, figures):
             "## What each departure buys\n\n"
             "Each row is the improved preset with one setting put back as the paper had it, "
             "`python experiments.py NAME`. \"The last policy\" is the improved runs' `checkpoint.npz` "
-            "instead of their `best.npz`; the last row doubles Table I's minibatch instead.\n\n"
+            "instead of their `best.npz`; the last row doubles Table I's minibatch instead. A run's minutes "
+            "depend on how fast the machine ran while it trained (the ablations trained on an evening it ran "
+            "faster than for the improved preset's runs); its decisions do not.\n\n"
             "<!-- report: departures -->\n" + departures_table(results) + "\n\n"
             f"![each departure against the improved preset]({figures}/ablations.png)")
     if has("improved", "layout-b"):

@@ -1883,7 +1883,7 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
                                          "mean_paper_return": 1000.0, "mean_speed": 0.5}
     seeds = [dict(seed, best={"test": flown(10, 2.0, 10.0), "wall": dict(flown(46, 0, 0), episodes=50)},
                   last={"test": flown(7, 9.0, 40.0), "wall": dict(flown(20, 0, 0), episodes=50)}),
-             dict(seed, seed=1, wall_minutes=1.5,
+             dict(seed, seed=1, wall_minutes=1.5, steps=4000,
                   best={"test": flown(10, 4.0, 20.0), "wall": dict(flown(44, 0, 0), episodes=50)},
                   last={"test": flown(10, 3.0, 50.0), "wall": dict(flown(45, 0, 0), episodes=50)})]
     results = tmp_path / "results"
@@ -1894,14 +1894,14 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
     assert experiments.main(["--report", "--results-dir", str(results)]) == 0
     printed = open(results / "RESULTS.md").read()            # written beside its results
     # by hand: tilt = roll + pitch, 3 and 5 deg (last: 10 and 4); yaw 10 and 20; minutes 0.5
-    # and 1.5; the bar
+    # and 1.5; decisions 90 and 4000, in thousands 0.09 and 4, their mean 2; the bar
     # asks Table III 10/10, roll, pitch < 5, yaw < 30 and 45 of 50 at the wall: seed 0 only
     assert ("| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) | 15 (10 to 20) | 1,000 | "
             "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in printed
     assert "| nothing: the improved preset | `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) " in printed
     assert "| pd: hand-tuned cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in printed
     assert ("| the last policy instead of the best (the improved runs) | `last` | 2 | 7, 10 of 10 | "
-            "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 0 of 2 |") in printed
+            "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 2 (0 to 4) | 0 of 2 |") in printed
     assert "1 of 2 |" in printed.split("report: departures")[1].splitlines()[3]   # the improved row
     assert os.path.isfile(results / "learning_curves.png")
     assert experiments.main(["--report", "--results-dir", str(tmp_path / "none")]) == 2
