@@ -81,6 +81,8 @@ EXPERIMENTS = {
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
     "robust-uncapped": (["--preset", "robust", "--episodes", "10000"], (0, 1),
                         "does the robust preset stop at its 2000 episodes still learning? its 15 minutes bind"),
+    "robust-slow-ramp": (["--preset", "robust", "--episodes", "10000", "--world-ramp", "2000"], (0, 1),
+                         "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes, with
 # a minibatch of 256 (what a bug does to the curves is the lesson, not B)
