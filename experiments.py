@@ -32,7 +32,9 @@ import stress
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 IMPROVED = ["--preset", "improved"]
-# the cheaper update reaches the robust preset's 2000 episodes early: uncapped, its 15 minutes bind
+# the robust preset with its 2000-episode cap lifted, so that its 15 minutes bind (the cheaper
+# update of a minibatch of 128 reaches 2000 episodes early)
+ROBUST_UNCAPPED = ["--preset", "robust", "--episodes", "10000"]
 ROBUST_BATCH_128 = ["--preset", "robust", "--batch-size", "128", "--episodes", "10000"]
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset with one thing put back as the paper had it (README, "Departures");
@@ -79,9 +81,9 @@ EXPERIMENTS = {
                          "does Table I's minibatch of 128 buy the real room more in its 15 minutes?"),
     "robust-batch-128-more-pillars": (ROBUST_BATCH_128 + ["--world", "real-room-more-pillars"], (0, 1),
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
-    "robust-uncapped": (["--preset", "robust", "--episodes", "10000"], (0, 1),
+    "robust-uncapped": (ROBUST_UNCAPPED, (0, 1),
                         "does the robust preset stop at its 2000 episodes still learning? its 15 minutes bind"),
-    "robust-slow-ramp": (["--preset", "robust", "--episodes", "10000", "--world-ramp", "2000"], (0, 1),
+    "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes, with

@@ -41,7 +41,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-batch-128": "the robust preset with a minibatch of 128",
     "robust-batch-128-more-pillars": "the robust preset with a minibatch of 128 and 4 to 12 pillars",
     "robust-uncapped": "the robust preset for its whole 15 minutes (no episode cap)",
-    "robust-slow-ramp": "the same, its world widening over 2000 episodes instead of 1000",
+    "robust-slow-ramp": "the robust preset for its whole 15 minutes, its world widening over 2000 episodes, not 1000",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_REFERENCE = "batch-256"   # the bugs' runs without a bug: the same flags (experiments.py)
@@ -321,7 +321,9 @@ def open_question_rows(results):
     rows = []
     for name, beside in OPEN_QUESTIONS.items():
         if name in results:
-            rows += [beside] * (beside not in rows) + [name]
+            if beside not in rows:
+                rows.append(beside)
+            rows.append(name)
     return rows
 
 
