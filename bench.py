@@ -2,10 +2,10 @@
 
 Medians over repeated timings after a warm-up, on the machine it runs on, each beside the
 floor it is measured against:
-1. QuadEnv.step() against raw MuJoCo: mj_step of quad.xml with its 14 rangefinders, one
-   per 0.01 s physics step (the paper's preset takes one per decision, the improved two),
-   and against its own physics alone (mj_step2, mj_step1, the accelerometer's stage) in the
-   states it visits;
+1. QuadEnv.step() against its own physics alone (mj_step2, mj_step1, the accelerometer's
+   stage) in the states it visits, and against raw MuJoCo: mj_step of quad.xml with its 14
+   rangefinders, one per 0.01 s physics step (the paper's preset takes one per decision,
+   the improved two), in those states and hovering; all timed in turn, round by round;
 2. DDPG.learn() against its numpy-call floor: the same matrix products and tanh calls
    timed alone, at the paper's sizes and the improved preset's; and against the
    column-major ddpg_numpy.py of commit ad03773 that the readable one replaced (git show),
@@ -51,44 +51,56 @@ def median_us(f, number, repeat=7):
     return float(np.median(timeit.repeat(f, number=number, repeat=repeat))) / number * 1e6
 
 
-def physics_us():
-    """Microseconds per bare mj_step of quad.xml with layout A's 14 rangefinders."""
+def physics_us(number=2000):
+    """Microseconds per bare mj_step of quad.xml with layout A's 14 rangefinders, hovering."""
     m = quadenv.compile_model("a")
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     d.qpos[0:3] = [3.0, 2.0, 1.5]          # near a wall and the floor: most rays hit
-    return median_us(lambda: mujoco.mj_step(m, d), 2000)
+    return median_us(lambda: mujoco.mj_step(m, d), number)
 
 
-def env_physics_us(e):
+def env_physics_us(e, raw=False):
     """Microseconds per decision of env.step's physics alone (QuadEnv._advance: mj_step2,
-    mj_step1 and the accelerometer's stage, action_repeat times), in the states the
-    environment visits under uniform random actions from its own starts, resets included."""
+    mj_step1 and the accelerometer's stage, action_repeat times), or with raw=True of as many
+    bare mj_step, in the states the environment visits under uniform random actions from its
+    own starts, resets included."""
     rng = np.random.default_rng(0)
     e.reset(seed=0)
-    d, total, n = e.data, 0.0, 3000
+    m, d, total, n = e.model, e.data, 0.0, 3000
+    advance = (lambda: mujoco.mj_step(m, d) or True) if raw else e._advance
     for a in rng.uniform(e.action_space.low, e.action_space.high, (n, e.act_dim)):
         d.ctrl[:] = e.rotor_commands(a.tolist())
         t0 = time.perf_counter()
-        ok = all(e._advance() for _ in range(e.action_repeat))
+        ok = all(advance() for _ in range(e.action_repeat))
         total += time.perf_counter() - t0
         if not ok or d.ncon > 0 or not quadenv.inside_room(d.qpos):
             e.reset()
     return total / n * 1e6
 
 
-def env_step_us(e):
+def env_step_us(e, repeat=7):
     """Microseconds per QuadEnv.step() with uniform random actions in its box (drawn before the
     clock starts: a draw costs about as much as the step), resets included."""
     e.reset(seed=0)
     actions = iter(np.random.default_rng(0).uniform(e.action_space.low, e.action_space.high,
-                                                    (2000 * 8 + 1, e.act_dim)))
+                                                    (2000 * (repeat + 1) + 1, e.act_dim)))
 
     def step():
         _, _, term, trunc, _ = e.step(next(actions))
         if term or trunc:
             e.reset()
-    return median_us(step, 2000)
+    return median_us(step, 2000, repeat)
+
+
+def env_side_by_side_us(cfg, rounds=7):
+    """Medians over rounds of [env.step, its own physics, bare mj_step in the states it visits,
+    bare mj_step hovering], all per decision and timed in turn in each round, so that a drift of
+    the machine's speed moves them alike."""
+    e = train.make_env(cfg)
+    t = [(env_step_us(e, repeat=1), env_physics_us(e), env_physics_us(e, raw=True),
+          e.action_repeat * physics_us()) for _ in range(rounds)]
+    return [float(np.median(column)) for column in zip(*t)]
 
 
 def filled_agent(cfg, env):
@@ -210,14 +222,15 @@ def test_suite_s():
 
 def measure(steps, tests):
     """Every number of the table, and its rows: [what, time, ratio]."""
-    raw = physics_us()
-    r, rows = {"mj_step_us": raw}, []
+    r, rows = {}, []
     for name, k in (("paper", 1), ("improved", 2)):
-        us, physics = env_step_us(train.make_env(PRESETS[name])), env_physics_us(train.make_env(PRESETS[name]))
+        us, physics, visited, hover = env_side_by_side_us(PRESETS[name])
         r[f"env_step_us_{name}"], r[f"env_physics_us_{name}"] = us, physics
+        r[f"env_mj_step_us_{name}"], r[f"mj_step_hover_us_{name}"] = visited, hover
         rows.append([f"1. QuadEnv.step(), {name} preset ({k} x 0.01 s)", f"{us:.1f} us",
-                     f"{us / (k * raw):.2f} x raw physics ({k} x mj_step hovering, {k * raw:.1f} us); "
-                     f"{us / physics:.2f} x its own physics alone in the states it visits ({physics:.1f} us)"])
+                     f"{us / physics:.2f} x its own physics alone in the states it visits "
+                     f"({physics:.1f} us); {us / visited:.2f} x bare mj_step there ({visited:.1f} us), "
+                     f"{us / hover:.2f} x hovering ({hover:.1f} us)"])
     for name, (S, B) in (("paper", (29, dd.BATCH_SIZE)), ("improved", (47, PRESETS["improved"]["batch_size"]))):
         cfg = dict(PRESETS[name], dtype="float32", obs_extras="" if name == "paper" else PRESETS[name]["obs_extras"])
         learn = median_us(filled_agent(cfg, train.make_env(cfg)).learn, 200)

@@ -89,7 +89,7 @@ def orientation_reward(roll, pitch):
 
 def range_reward(ranges):
     """eq. (8): ranges (n floats) m -> sum of readings / 3, each closer than 1 m counted as -14."""
-    return sum(NEAR_VALUE if x < NEAR else x for x in [d / RANGE_CUTOFF for d in ranges])  # eq. (8)
+    return sum([NEAR_VALUE if (x := d / RANGE_CUTOFF) < NEAR else x for d in ranges])  # eq. (8)
 
 
 def collision_reward(collided, penalty=COLLISION_PENALTY):
@@ -122,8 +122,8 @@ def linear_velocity_penalty(vel, w):
 
 def action_penalty(u, u_prev, w_size, w_change):
     """Size of the command around hover (4 floats) and its change since the last decision."""
-    return (-w_size * sum(x * x for x in u),
-            -w_change * sum((x - y) * (x - y) for x, y in zip(u, u_prev)))
+    return (-w_size * sum([x * x for x in u]),
+            -w_change * sum([(x - y) * (x - y) for x, y in zip(u, u_prev)]))
 
 
 def improved_reward_terms(paper, collided, penalty, vel, angvel, u, u_prev):
@@ -142,11 +142,16 @@ def improved_reward_terms(paper, collided, penalty, vel, angvel, u, u_prev):
 
 
 # ---- small pure helpers
+def clip(x, lo, hi):
+    """x (a Python float) limited to [lo, hi]; cheaper than min(max(x, lo), hi) and numpy."""
+    return lo if x < lo else hi if x > hi else x
+
+
 def euler_zyx(R):
     """Roll, pitch, yaw (rad) of a body-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll),
     given as its 9 entries row-major (Python floats are the cheapest to index)."""
     roll = math.atan2(R[7], R[8])         # atan2(R21, R22)
-    pitch = math.asin(max(-1.0, min(1.0, -R[6])))   # -asin(R20)
+    pitch = math.asin(clip(-R[6], -1.0, 1.0))       # -asin(R20)
     yaw = math.atan2(R[3], R[0])          # atan2(R10, R00)
     return roll, pitch, yaw
 
@@ -260,8 +265,10 @@ class QuadEnv:
         # so one slice of sensordata is the IMU-and-ranges part of the observation
         assert (self._gyro == self._acc + 3 and self._ranges[0] == self._acc + 6
                 and np.all(np.diff(self._ranges) == 1)), "quad.xml sensor order changed"
-        # views into MjData, made once (they follow every step): the body's R and the sensors
+        # views into MjData, made once (they follow every step): the body's R, the sensors,
+        # the free joint's position and velocity, the rotor commands
         self._R, self._sensors = self.data.xmat[self._body], self.data.sensordata[self._acc:]
+        self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self.act_dim = self.model.nu                                           # 4
         self.extra_sizes = {"prev_action": self.act_dim, "range_delta": self.n_ranges,
                             "range_rate": self.n_ranges, "flow": len(FLOW_INVALID)}   # after the 29
@@ -289,9 +296,9 @@ class QuadEnv:
 
     def rotor_commands(self, a):
         """The agent's action, 4 Python floats -> rotor commands [4 floats] in [0, 1]."""
-        if self.action_kind == "hover":
-            a = [HOVER_COMMAND + self.authority * min(max(x, -1.0), 1.0) for x in a]
-        return [min(max(x, 0.0), 1.0) for x in a]
+        if self.action_kind == "hover":   # within [0, 1], since authority <= 0.34
+            return [HOVER_COMMAND + self.authority * clip(x, -1.0, 1.0) for x in a]
+        return [clip(x, 0.0, 1.0) for x in a]
 
     def obs_scale(self):
         """Per-input divisors (obs_dim,) that bring each observation block to about [-1, 1]."""
@@ -316,8 +323,8 @@ class QuadEnv:
         physics = np.empty(mujoco.mj_stateSize(self.model, sig))
         mujoco.mj_getState(self.model, self.data, physics, sig)
         return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
-                "truth": self._truth, "u_prev": self._u_prev.tolist(),
-                "ranges_prev": self._seen_prev.tolist(), "range_rate": self._rate.tolist(), "flow": self._flow,
+                "truth": self._truth, "u_prev": self._u_prev,
+                "ranges_prev": self._seen_prev, "range_rate": self._rate, "flow": self._flow,
                 "world": self.world and self.world.get_state(),
                 "rng": None if self.np_random is None else self.np_random.bit_generator.state}
 
@@ -329,8 +336,8 @@ class QuadEnv:
         mujoco.mj_setState(self.model, self.data, np.array(state["physics"]), sig)
         mujoco.mj_forward(self.model, self.data)
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
-        self._u_prev, self._seen_prev = np.array(state["u_prev"]), np.array(state["ranges_prev"])
-        self._rate, self._flow = np.array(state["range_rate"]), state["flow"]
+        self._u_prev, self._seen_prev = state["u_prev"], state["ranges_prev"]
+        self._rate, self._flow = state["range_rate"], state["flow"]
         self._last_info = dict(zip(("pos", "vel", "angvel"), self._kinematics()))
         self.np_random = np.random.default_rng()
         if state["rng"] is not None:
@@ -362,9 +369,9 @@ class QuadEnv:
             self.world.reset(self)
         mujoco.mj_forward(self.model, d)
         self.t = 0
-        self._u_prev = np.zeros(self.act_dim)   # as if the last command were hover
+        self._u_prev = [0.0] * self.act_dim     # as if the last command were hover
         self._seen_prev = None                  # so the first range_delta is 0
-        self._rate = np.zeros(self.n_ranges)    # and range_rate starts at rest
+        self._rate = [0.0] * self.n_ranges      # and range_rate starts at rest
         self._flow = None                       # the flow deck's first reading is its own
         obs = self._observation(self._u_prev)
         return obs, self._info(self._u_prev, collided=False, unstable=False)
@@ -380,17 +387,17 @@ class QuadEnv:
             raise ValueError(f"action must be finite, got {a}")
         command = self.rotor_commands(values)
         if self.world:               # a command sent earlier (latency), and the gusts move on
-            self.data.ctrl[:] = self.world.command(command)
+            self._ctrl[:] = self.world.command(command)
             self.world.step(self)
         else:
-            self.data.ctrl[:] = command
+            self._ctrl[:] = command
         # the command just sent, around hover, for the improved reward and the prev_action memory
-        u = (np.array(command) - HOVER_COMMAND) / self.authority if self._uses_u else self._u_prev
+        u = [(c - HOVER_COMMAND) / self.authority for c in command] if self._uses_u else self._u_prev
         collided = unstable = False
         paper_reward = 0.0   # eq. (10) summed over the 0.01 s steps of this decision
         for k in range(self.action_repeat):
             unstable = not self._advance()
-            collided = unstable or self.data.ncon > 0 or not inside_room(self.data.qpos, self.half_width)
+            collided = unstable or self.data.ncon > 0 or not inside_room(self._qpos, self.half_width)
             if collided:
                 break
             if k < self.action_repeat - 1:
@@ -421,14 +428,14 @@ class QuadEnv:
         mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)
         # quad.xml disables MuJoCo's auto-reset, so a diverged state shows as non-finite
         # or absurd velocities (MuJoCo's own warning threshold is 1e10)
-        v = d.qvel
-        return bool(np.dot(v, v) < 1e12)  # False for NaN too
+        v = self._qvel
+        return bool(v.dot(v) < 1e12)  # False for NaN too
 
     def _kinematics(self):
         """pos (3,) m and vel (3,) m/s in the world frame, angvel (3,) rad/s in the body frame:
         copies of the current state (qvel copied once, its two halves views of the copy)."""
-        qvel = self.data.qvel.copy()
-        return self.data.qpos[0:3].copy(), qvel[0:3], qvel[3:6]
+        qvel = self._qvel.copy()
+        return self._qpos[0:3].copy(), qvel[0:3], qvel[3:6]
 
     def _paper_reward_inside(self):
         """eq. (10) of a physics step inside a decision (no contact there): info["paper_reward"],
@@ -444,41 +451,45 @@ class QuadEnv:
 
     def _observation(self, u):
         """s = {R (9, row-major), alpha (3), omega (3), d_r (n)}, IV.A, SI units; then extras.
-        u (4,): the command just sent, around hover (for the prev_action memory)."""
+        u (4 floats): the command just sent, around hover (for the prev_action memory).
+        Built as one list of Python floats, made an array once."""
         self._truth = self._read()                                     # what the reward sees
         reported = self._truth if self.world is None else \
             self.world.sense(np.array(self._truth), self.np_random).tolist()   # what the sensors say
-        imu = [min(max(x, -lim), lim) for x, lim in zip(reported[9:15], IMU_FULL_SCALE)]   # saturation
-        obs = np.array(reported[:9] + imu + reported[15:])
-        ranges = obs[15:]
+        imu = [clip(x, -lim, lim) for x, lim in zip(reported[9:15], IMU_FULL_SCALE)]   # saturation
+        ranges = reported[15:]
+        obs = reported[:9] + imu + ranges
         if self.obs_extras:
-            delta = ranges - (ranges if self._seen_prev is None else self._seen_prev)   # m, since the last
-            obs = np.concatenate([obs] + [self._extra(e, delta, u) for e in self.obs_extras])
+            prev = ranges if self._seen_prev is None else self._seen_prev
+            delta = [x - y for x, y in zip(ranges, prev)]              # m, since the last decision
+            for e in self.obs_extras:
+                obs += self._extra(e, delta, u)
         self._seen_prev = ranges
-        self._last_obs = obs  # kept so that a diverged step can report the last finite reading
-        return obs
+        self._last_obs = np.array(obs)  # kept so that a diverged step can report the last finite reading
+        return self._last_obs
 
     def _extra(self, name, delta, u):
-        """One block of the observation after the paper's 29 (the paper has none); delta (n,):
-        each range's change since the last decision, u (4,): the command just sent."""
+        """One block of the observation after the paper's 29 (the paper has none), a list;
+        delta (n floats): each range's change since the last decision, u (4 floats): the
+        command just sent."""
         if name == "prev_action":
             return u
         if name == "flow":                             # a sensor, one decision late
             now = self._flow_now()
             reported, self._flow = (now if self._flow is None else self._flow), now
-            return np.array(reported)
+            return reported
         if name == "range_delta":
             return delta                               # m, since the last decision
-        keep = self._rate_keep                         # "range_rate": m/s, low-passed, so that
-        self._rate = keep * self._rate + (1 - keep) * delta / self.dt   # noise averages out
+        keep, dt = self._rate_keep, self.dt            # "range_rate": m/s, low-passed, so that
+        self._rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self._rate, delta)]  # noise averages out
         return self._rate
 
     def _flow_now(self):
         """The flow deck's reading of the current state (flow_reading), with its noise."""
-        qvel, rng = self.data.qvel.tolist(), self.np_random
-        reading = flow_reading(self._truth[:9], float(self.data.qpos[2]), qvel[:3], qvel[3:])
+        qvel, rng = self._qvel.tolist(), self.np_random
+        reading = flow_reading(self._truth[:9], float(self._qpos[2]), qvel[:3], qvel[3:])
         if reading[3]:                                 # the noisy reading stays within the deck's range
-            flow = [min(max(x + FLOW_NOISE * rng.standard_normal(), -FLOW_MAX_RATE), FLOW_MAX_RATE)
+            flow = [clip(x + FLOW_NOISE * rng.standard_normal(), -FLOW_MAX_RATE, FLOW_MAX_RATE)
                     for x in reading[:2]]
             reading = flow + [reading[2] * (1.0 + FLOW_HEIGHT_NOISE * rng.standard_normal()), 1.0]
         return reading
@@ -510,8 +521,7 @@ class QuadEnv:
         else:
             pos, vel, angvel = self._kinematics()
         paper = paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY)   # eq. (10)
-        terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u.tolist(),
-                                  self._u_prev.tolist())
+        terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u, self._u_prev)
         self._u_prev = u
         self._last_info = {"reward_terms": terms, "paper_reward": sum(paper.values()),
                            "roll": roll, "pitch": pitch, "yaw": yaw,
