@@ -126,10 +126,9 @@ def action_penalty(u, u_prev, w_size, w_change):
             -w_change * sum([(x - y) * (x - y) for x, y in zip(u, u_prev)]))
 
 
-def improved_reward_terms(paper, collided, penalty, vel, angvel, u, u_prev):
+def improved_reward_terms(paper, collided, penalty, vel, angvel, u, u_prev, w=IMPROVED_WEIGHTS):
     """The improved reward's terms by name, from the paper's terms (paper_reward_terms)
-    rescaled and V.C's penalties; their sum is the reward (weights above)."""
-    w = IMPROVED_WEIGHTS
+    rescaled and V.C's penalties; their sum is the reward (weights w, IMPROVED_WEIGHTS above)."""
     size, change = action_penalty(u, u_prev, w["action"], w["action_change"])
     return {"alive": w["alive"],
             "orientation": w["orientation"] * paper["orientation"],
@@ -233,7 +232,8 @@ class QuadEnv:
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
-                 obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY):
+                 obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
+                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"]):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -252,6 +252,9 @@ class QuadEnv:
         self.authority = float(hover_authority)     # action="hover": rotor = 0.34 + authority u
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
+        if not float(velocity_weight) >= 0.0:
+            raise ValueError(f"velocity_weight must be >= 0, got {velocity_weight}")
+        self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight))   # reward="improved"
         self.model = compile_model(layout, world)
         self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep * self.action_repeat   # s per decision
@@ -314,7 +317,7 @@ class QuadEnv:
         return {"reward": self.reward_kind, "layout": self.layout, "max_steps": self.max_steps,
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
-                "hover_authority": self.authority}
+                "hover_authority": self.authority, "velocity_weight": self.weights["linear_velocity"]}
 
     # ---- saving and restoring an episode in flight (for interrupted training runs)
     def get_state(self):
@@ -505,7 +508,8 @@ class QuadEnv:
                         linear_velocity=linear_velocity_penalty(vel, w["linear_velocity"]),
                         angular_velocity=angular_velocity_penalty(angvel, w["angular_velocity"]),
                         yaw_rate=yaw_rate_penalty(angvel, w["angular_velocity"]))   # all of omega
-        return improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev)
+        return improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev,
+                                     self.weights)
 
     def reward_term_names(self):
         """The keys of info["reward_terms"], in order."""

@@ -28,7 +28,8 @@ EPISODES = {"test": 10, "wall": 50}    # IV.C: 10 test runs; the wall scenario: 
 RANDOM_MEAN, RANDOM_STD = 0.5, 0.3     # V.B: the random controller's N(0.5, 0.3)
 WALL_DISTANCE, WALL_SPEED = 1.5, 1.0   # wall scenario: start 1.5 m away, flying at it at 1 m/s
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained", "improved.npz")
-CONTROLLERS = ("agent", "random", "pd")
+CONTROLLERS = ("agent", "random", "pd", "pd-flow")
+BASELINE_ENV = {"random": {}, "pd": {}, "pd-flow": {"obs_extras": ["flow"]}}   # what each baseline flies in
 BAR = {"roll_deg": 5.0, "pitch_deg": 5.0, "yaw_rate_dps": 30.0}   # the nominal bar, with every start survived
 WALL_SHARE = 0.9               # and at least 90 % of the wall flights contact-free (45 of 50)
 
@@ -49,11 +50,12 @@ PD = {"att_p": 0.6, "att_d": 0.08, "yaw_d": 0.05, "z_p": 0.12, "z_d": 0.15,
       "wall_p": 0.25, "vel_d": 0.8, "max_tilt": 0.3, "z_ref": 3.0}
 
 
-def pd_controller(dt):
+def pd_controller(dt, flow=False):
     """Cascade PD from the observation only (the classical baseline of the related work):
     height from the down/up rangefinders, walls from the four plate-edge rangefinders,
     attitude from R, rates from the gyro. Rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y.
-    Both layouts begin with the same 6 rays, so it flies either."""
+    Both layouts begin with the same 6 rays, so it flies either. flow=True ("pd-flow"):
+    its velocity from the flow deck (obs_extras "flow") instead of from the ranges."""
     g, k, memory = 9.81, PD, {}
 
     def act(obs):
@@ -66,7 +68,7 @@ def pd_controller(dt):
         # velocity toward each wall from the change of its range; 0 where nothing is seen
         seen = (r[:4] < 2.9) & (prev[1][:4] < 2.9)
         dr = np.where(seen, (r[:4] - prev[1][:4]) / dt, 0.0)
-        vx, vy = (dr[1] - dr[0]) / 2, (dr[3] - dr[2]) / 2
+        vx, vy = flow_velocity(obs, memory) if flow else ((dr[1] - dr[0]) / 2, (dr[3] - dr[2]) / 2)
         memory["prev"] = (z, r.copy())
         # outer loop: push away from near walls, damp the seen velocity
         ax = k["wall_p"] * (r[0] - r[1]) - k["vel_d"] * vx
@@ -85,12 +87,21 @@ def pd_controller(dt):
 
 
 # ---- starts
+def flow_velocity(obs, memory):
+    """Body-frame (vx, vy) m/s from the flow deck, the last 4 inputs: env.flow_reading solved
+    for v, (omega_y - flow_x) h and (-omega_x - flow_y) h; the last valid one while it sees nothing."""
+    flow_x, flow_y, h, valid = obs[-4:]
+    if valid:
+        memory["flow_v"] = ((obs[13] - flow_x) * h, (-obs[12] - flow_y) * h)
+    return memory.get("flow_v", (0.0, 0.0))
+
+
 def baseline_factory(name):
-    """factory(seed) -> controller for the random controller or the PD; both fly the
-    paper's environment, one decision per 0.01 s physics step."""
+    """factory(seed) -> controller for the random controller or a PD; each flies the paper's
+    environment (with the flow deck for pd-flow: BASELINE_ENV), a decision per 0.01 s step."""
     if name == "random":
         return lambda seed: random_controller(np.random.default_rng(seed))
-    return lambda seed: pd_controller(0.01)            # s per decision: quad.xml's timestep
+    return lambda seed: pd_controller(0.01, flow=name == "pd-flow")   # s per decision: quad.xml's timestep
 
 
 def wall_start(rng):
@@ -202,8 +213,9 @@ def table(summaries):
 SCENARIO_TITLES = {"test": "Table III test starts",
                    "wall": "wall scenario (1.5 m from a wall, flying at it at 1 m/s)"}
 FIRST_FLIGHT = {"test": "first test case", "wall": "first flight"}
-CONTROLLER_TEXT = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "hand-tuned cascade PD"}
-COLORS = {"agent": "tab:blue", "random": "tab:orange", "pd": "tab:green"}
+CONTROLLER_TEXT = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "hand-tuned cascade PD",
+                   "pd-flow": "the PD, its velocity from the flow deck"}
+COLORS = {"agent": "tab:blue", "random": "tab:orange", "pd": "tab:green", "pd-flow": "tab:olive"}
 CRASH_MARKERS = {"floor": "v", "wall": "s", "ceiling": "^"}   # the surface a crash hit
 PER_FLIGHT_BARS = 10           # Fig. 7: one bar per flight up to this many flights, else a summary
 BAR_LINES = {"roll": BAR["roll_deg"], "pitch": BAR["pitch_deg"], "yaw rate": BAR["yaw_rate_dps"]}
@@ -463,9 +475,10 @@ def build_controllers(args):
         out = out or run
         label = f"{shown_path(path)} ({kwargs['reward']} reward)"   # figure titles
         print(f"agent: {label}")
-    for name in ("random", "pd"):
+    for name in ("random", "pd", "pd-flow"):
         if name in args.names:
-            controllers[name] = (baseline_factory(name), quadenv.QuadEnv(layout=layout, max_steps=args.max_steps))
+            controllers[name] = (baseline_factory(name), quadenv.QuadEnv(layout=layout, max_steps=args.max_steps,
+                                                                         **BASELINE_ENV[name]))
     return controllers, out or os.path.join("runs", "eval"), label
 
 

@@ -32,12 +32,16 @@ import stress
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 IMPROVED = ["--preset", "improved"]
+# the improved preset with its earlier stop rule, which the ablations were measured on: the best
+# policy of the run, kept until 4 more checks have not beaten it, its confirmation at the bar's
+# share of the wall starts (27 of 30)
+EARLIER_STOP = IMPROVED + ["--stop-after", "5", "--confirm-wall-share", "0.9"]
 # the robust preset with its 2000-episode cap lifted, so that its 15 minutes bind (the cheaper
 # update of a minibatch of 128 reaches 2000 episodes early)
 ROBUST_UNCAPPED = ["--preset", "robust", "--episodes", "10000"]
 ROBUST_BATCH_128 = ["--preset", "robust", "--batch-size", "128", "--episodes", "10000"]
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
-# the improved preset with one thing put back as the paper had it (README, "Departures");
+# the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
 # beside its best.
 EXPERIMENTS = {
@@ -49,21 +53,24 @@ EXPERIMENTS = {
     "paper": (["--preset", "paper", "--episodes", "2000", "--eval-every", "25"], (0,),
               "the paper's settings (validated for the curves; the paper keeps the last policy)"),
     "improved": (IMPROVED, (0, 1, 2, 3, 4), "V.C's fixes: the improved preset"),
+    "earlier-stop": (EARLIER_STOP, (0, 1, 2, 3, 4),
+                     "the improved preset's earlier stop rule: the best policy, kept until 4 more checks "
+                     "have not beaten it, confirmed at the bar's 27 of 30 wall starts"),
     "robust": (["--preset", "robust"], (0, 1, 2), "the improved preset in a randomised world"),
-    "paper-reward": (IMPROVED + ["--reward", "paper", "--collision-penalty", "5000"], (0, 1),
+    "paper-reward": (EARLIER_STOP + ["--reward", "paper", "--collision-penalty", "5000"], (0, 1),
                      "what if the reward is eq. (10), yaw left out?"),
-    "100hz": (IMPROVED + ["--action-repeat", "1"], (0, 1), "why 50 Hz decisions?"),
-    "clipped-output": (IMPROVED + ["--action", "rotor", "--actor-out", "clip", "--noise-mean", "0.5",
+    "100hz": (EARLIER_STOP + ["--action-repeat", "1"], (0, 1), "why 50 Hz decisions?"),
+    "clipped-output": (EARLIER_STOP + ["--action", "rotor", "--actor-out", "clip", "--noise-mean", "0.5",
                                    "--noise-std", "0.3"], (0, 1),
                        "the clipped [0, 1] output with the paper's noise"),
-    "paper-lr": (IMPROVED + ["--actor-lr", "0.001", "--critic-lr", "0.002"], (0, 1),
+    "paper-lr": (EARLIER_STOP + ["--actor-lr", "0.001", "--critic-lr", "0.002"], (0, 1),
                  "the paper's learning rates"),
-    "no-memory": (IMPROVED + ["--obs-extras", ""], (0, 1), "the paper's 29 inputs, no memory"),
-    "no-curriculum": (IMPROVED + ["--curriculum", "0"], (0, 1), "Table II starts from the first episode"),
-    "buffer-50k": (IMPROVED + ["--buffer-size", "50000"], (0, 1), "the paper's 50,000 buffer"),
-    "batch-256": (IMPROVED + ["--batch-size", "256"], (0, 1, 2, 3, 4),
+    "no-memory": (EARLIER_STOP + ["--obs-extras", ""], (0, 1), "the paper's 29 inputs, no memory"),
+    "no-curriculum": (EARLIER_STOP + ["--curriculum", "0"], (0, 1), "Table II starts from the first episode"),
+    "buffer-50k": (EARLIER_STOP + ["--buffer-size", "50000"], (0, 1), "the paper's 50,000 buffer"),
+    "batch-256": (EARLIER_STOP + ["--batch-size", "256"], (0, 1, 2, 3, 4),
                   "a minibatch of 256: does twice the rows per update buy a surer policy?"),
-    "layout-b": (IMPROVED + ["--layout", "b"], (0, 1, 2), "is layout B (Fig. 3b) worse?"),
+    "layout-b": (EARLIER_STOP + ["--layout", "b"], (0, 1, 2), "is layout B (Fig. 3b) worse?"),
     # the paper's open questions (V.C, VI)
     "paper-velocity": (["--preset", "paper", "--reward", "paper-velocity", "--episodes", "2000",
                         "--eval-every", "25"], (0, 1, 2),
@@ -89,10 +96,11 @@ EXPERIMENTS = {
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes, with
 # a minibatch of 256 (what a bug does to the curves is the lesson, not B)
 for _bug in silent_bugs.BUGS:
-    EXPERIMENTS[f"bug-{_bug}"] = (IMPROVED + ["--batch-size", "256", "--episodes", "1000"], (0, 1, 2),
+    EXPERIMENTS[f"bug-{_bug}"] = (EARLIER_STOP + ["--batch-size", "256", "--episodes", "1000"], (0, 1, 2),
                                   f"which curves does {_bug} give?")
 PROGRAMS = {f"bug-{b}": ["silent_bugs.py", b] for b in silent_bugs.BUGS}
-EVALUATION = {"smoke": {"test": 2, "wall": 2}}   # flights of its evaluation, where not evaluate.EPISODES
+# flights of an evaluation, where not evaluate.EPISODES: the improved preset's on the full bar
+EVALUATION = {"smoke": {"test": 2, "wall": 2}, "improved": {"test": 50, "wall": 50}}
 STRESSED = tuple(report.REAL_ROOM)   # their kept policies fly stress.py's worlds too (the real-room tables)
 RUNS_DIR = os.path.join("runs", "experiments")   # one folder a run: runs/experiments/NAME/seedN
 RESULTS_DIR = os.path.join("runs", "results")    # one small JSON an experiment, of your runs

@@ -27,7 +27,7 @@ DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "D
     "no-memory": "the paper's 29 inputs, no memory",
     "no-curriculum": "Table II starts from the first episode",
     "buffer-50k": "a 50,000 replay buffer",
-    "last": "the last policy instead of the best (the improved runs)",
+    "last": "the last policy instead of the best (the earlier-stop runs)",
 }
 CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
            "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
@@ -45,6 +45,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_REFERENCE = "batch-256"   # the bugs' runs without a bug: the same flags (experiments.py)
+DEPARTURE_REFERENCE = "earlier-stop"   # the ablations' runs without their change: the same flags
 BUG_LETTERS = {"tau-reversed": "A", "state-not-advanced": "B", "no-done-mask": "C", "actor-first": "D",
                "no-target-networks": "E"}    # the walkthrough's names for the bugs' curves: a fixed shuffle
 OPEN_QUESTIONS = {   # experiment (the paper's question it answers): our DDPG's run it is read beside
@@ -73,7 +74,7 @@ def checkpoint_kept(name):
 
 def results_file_of(name):
     """The results file a row of the tables reads."""
-    return "baselines" if name in BASELINES else "improved" if name == "last" else name
+    return "baselines" if name in BASELINES else DEPARTURE_REFERENCE if name == "last" else name
 
 
 def flight_summaries(results, name, scenario):
@@ -146,13 +147,14 @@ DEPARTURE_HEADER = ["change from the improved preset", "experiment", "seeds", "T
                     "passes the bar"]
 
 
-def departures_table(results, names=("improved", *DEPARTURES, "batch-256")):
-    """The improved preset, then each ablation (what putting one setting back costs or buys),
-    then a minibatch twice Table I's."""
+def departures_table(results, names=(DEPARTURE_REFERENCE, *DEPARTURES, "batch-256")):
+    """The improved preset (its earlier stop rule, which the ablations share), then each
+    ablation (what putting one setting back costs or buys), then a minibatch twice Table I's."""
     rows = []
     for name in [n for n in names if results_file_of(n) in results]:
         c = row_cells(results, name)
-        what = "nothing: the improved preset" if name == "improved" else CHANGES[name]
+        what = ("nothing: the improved preset, its earlier stop rule" if name == DEPARTURE_REFERENCE
+                else CHANGES[name])
         rows.append([what, f"`{name}`", c["seeds"], c["survived"], c["tilt"], c["yaw"], c["wall"],
                      c["minutes"], c["decisions"], c["bar"]])
     return markdown(DEPARTURE_HEADER, rows)
@@ -338,7 +340,7 @@ def report_tables(results):
     bugs = [f"bug-{b}" for b in BUG_LETTERS if f"bug-{b}" in results]
     if bugs:
         tables.append(("exercise: silent bugs", bugs_table(results, bugs)))
-    return tables + [(f"exercise: {n}", departures_table(results, ["improved", n]))
+    return tables + [(f"exercise: {n}", departures_table(results, [DEPARTURE_REFERENCE, n]))
                      for n in CHANGES if results_file_of(n) in results]
 
 
@@ -408,10 +410,10 @@ def save_report_figures(results, out):
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     paths = [evaluate.savefig(fig, out, "learning_curves.png")]
     ablations = [n for n in DEPARTURES if n in trained]
-    if "improved" in trained and ablations:
+    if DEPARTURE_REFERENCE in trained and ablations:
         fig, axes = plt.subplots(2, 4, figsize=(16, 7.5), squeeze=False)
         for ax, name in zip(axes.flat, ablations):
-            seed_curves(ax, results["improved"], "survived", "wall", "0.5", "improved")
+            seed_curves(ax, results[DEPARTURE_REFERENCE], "survived", "wall", "0.5", DEPARTURE_REFERENCE)
             seed_curves(ax, results[name], "survived", "wall", "tab:red", name)
             ax.set(title=DEPARTURES[name], xlabel="wall time (min)", ylabel="validation survived (of 10)",
                    ylim=(-0.3, 10.3))
@@ -419,9 +421,9 @@ def save_report_figures(results, out):
             ax.legend(fontsize=8, loc="lower right")
         for ax in axes.flat[len(ablations):-1]:
             ax.axis("off")
-        draw_wall_dots(axes.flat[-1], results, ["improved", *DEPARTURES])
-        fig.suptitle("Each departure put back as the paper had it (red) against the improved preset "
-                     "(grey): a line per seed, a dot at its kept policy")
+        draw_wall_dots(axes.flat[-1], results, [DEPARTURE_REFERENCE, *DEPARTURES])
+        fig.suptitle("Each departure put back as the paper had it (red) against the improved preset with "
+                     "its earlier stop rule (grey): a line per seed, a dot at its kept policy")
         fig.tight_layout()
         paths.append(evaluate.savefig(fig, out, "ablations.png"))
     bugs = [b for b in BUG_LETTERS if f"bug-{b}" in results]
@@ -448,7 +450,7 @@ def draw_wall_dots(ax, results, names):
     names = [n for n in names if results_file_of(n) in results]
     for row, name in enumerate(names):
         survived = [w["survived"] for w in flight_summaries(results, name, "wall")]
-        ax.plot(survived, [row] * len(survived), "o", color="0.5" if name == "improved" else "tab:red", alpha=0.7)
+        ax.plot(survived, [row] * len(survived), "o", color="0.5" if name == DEPARTURE_REFERENCE else "tab:red", alpha=0.7)
     ax.set(yticks=range(len(names)), yticklabels=names, xlim=(-1, 51), ylim=(len(names) - 0.5, -0.5),
            xlabel="wall flights contact-free (of 50)", title="kept policy at the wall, a dot per seed")
     ax.title.set_fontsize(9)
@@ -513,10 +515,10 @@ def results_page(results, figures):
             "## The improved preset: time to a flying policy\n\n"
             "`python train.py --reward improved --seed N` for each seed of `python experiments.py "
             "improved`. It validates every 25 episodes on 10 Table III starts of its own seeds and keeps "
-            "the best policy in `best.npz`; a policy that passes there and would be kept first flies "
-            "30 more Table III starts and 30 wall starts of other seeds, and counts as passing only if "
-            "it passes them too (`--confirm-starts`). The run stops once its best passes and no later "
-            "validation beats it for a few checks (`--stop-after`). The bar, here on the unseen test "
+            "the best policy in `best.npz`; a policy that passes there first flies 30 more Table III "
+            "starts and 30 wall starts of other seeds, and counts as passing only if it passes them "
+            "too with no crash at the wall (`--confirm-starts`, `--confirm-wall-share`). The first "
+            "policy that passes so ends the run (`--stop-after 1`). The bar, here on 50 unseen test "
             "starts: every Table III "
             f"start survives, mean \\|roll\\| and \\|pitch\\| under {evaluate.BAR['roll_deg']:g} deg, mean "
             f"\\|yaw rate\\| under {evaluate.BAR['yaw_rate_dps']:g} deg/s, and at least {WALL_BAR} of the 50 "
@@ -529,23 +531,27 @@ def results_page(results, figures):
         sections.append(
             "## What each departure buys\n\n"
             "Each row is the improved preset with one setting put back as the paper had it, "
-            "`python experiments.py NAME`. \"The last policy\" is the improved runs' `checkpoint.npz` "
+            "`python experiments.py NAME`, all with the preset's earlier stop rule (`earlier-stop`: "
+            "the best policy of the run, kept until 4 more checks have not beaten it, its confirmation "
+            "at the bar's 27 of 30 wall starts; `--stop-after 5 --confirm-wall-share 0.9`), on which they "
+            "were measured. \"The last policy\" is those runs' `checkpoint.npz` "
             "instead of their `best.npz`; the last row doubles Table I's minibatch instead. A run's minutes "
             "depend on how fast the machine ran while it trained (the ablations trained on an evening it ran "
             "faster than for the improved preset's runs); its decisions do not.\n\n"
             "<!-- report: departures -->\n" + departures_table(results) + "\n\n"
             f"![each departure against the improved preset]({figures}/ablations.png)")
-    if has("improved", "layout-b"):
+    if has(DEPARTURE_REFERENCE, "layout-b"):
         sections.append(
             "## Layout B\n\nThe paper chose layout A (14 rays, Fig. 3a) over B (10 rays, Fig. 3b) "
             "for its coverage near corners and never trained on B. `python experiments.py "
-            "layout-b`:\n\n<!-- report: layout-b -->\n" + departures_table(results, ["improved", "layout-b"])
+            "layout-b`:\n\n<!-- report: layout-b -->\n" + departures_table(results, [DEPARTURE_REFERENCE, "layout-b"])
             + "\n\n![coverage of layouts A and B near a corner](pretrained/coverage.png)\n\n"
             "The figure: `python watch.py --coverage --out pretrained`.")
     if has("stress"):
         sections.append(
             "## Robust flight: the stress test\n\n`python stress.py --json results/stress.json "
-            "--out pretrained` flies the shipped policies, the PD and random from the same "
+            "--out pretrained` flies the shipped policies, the PD, the PD with its velocity from the flow deck "
+            "(`pd-flow`: the robust preset's sensors, no learning) and random from the same "
             "Table III starts in every world of `stress.py: STRESS`. A cell: flights "
             "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed.\n\n"
             "<!-- report: stress -->\n" + stress_markdown(results["stress"]) + "\n\n"

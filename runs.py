@@ -85,9 +85,11 @@ RULES = {   # setting: (test of value v given every setting a, what it must be)
     "curriculum": (lambda v, a: v >= 0, "must be >= 0"),
     "world_ramp": (lambda v, a: v >= 0, "must be >= 0"),
     "hover_authority": (lambda v, a: 0 < v <= 0.34, "must be in (0, 0.34]"),
+    "velocity_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
     "eval_starts": (lambda v, a: v > 0, "must be > 0"),
     "update_every": (lambda v, a: v > 0, "must be > 0"),
+    "confirm_wall_share": (lambda v, a: 0 < v <= 1, "must be in (0, 1]"),
     "stop_after": (lambda v, a: v >= 0 and (v == 0 or a.get("eval_every", 1) > 0),
                    "must be >= 0, and needs --eval-every"),
     "max_minutes": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
@@ -418,7 +420,7 @@ def time_left(rows, cfg, episode, wall, validations=()):
     if cfg.get("stop_after") and cfg.get("eval_every"):
         best = max(range(len(validations)), key=lambda i: rank(validations[i])) if validations else None
         if best is not None and validations[best]["passes"]:      # the rule's patience, unless beaten
-            checks_left = cfg["stop_after"] - (len(validations) - 1 - best)
+            checks_left = cfg["stop_after"] - (len(validations) - best)
             episodes_left = min(episodes_left, checks_left * cfg["eval_every"]
                                 - (episode - validations[-1]["episode"]))
         else:

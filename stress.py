@@ -4,7 +4,7 @@ Every controller flies the same 20 Table III starts in each world of STRESS: a d
 air and rooms it did not train on (world.py), at fixed test strengths; the rows marked
 "beyond:" lie outside the robust preset's training ranges. A cell: flights contact-free for
 20 s, mean |roll| + |pitch|, mean speed. The columns: the shipped policies, yours if given,
-the PD, random.
+the PD, the PD with its velocity from the flow deck (the robust preset's sensors), random.
 """
 import os
 
@@ -127,7 +127,7 @@ def save_stress_figure(cells, out, seconds, sources):
 
 def stress_controllers(names, chosen, checkpoint, run):
     """({name: (factory(seed), env kwargs)}, {name: checkpoint}): the shipped policies, yours
-    (run or checkpoint), then the PD and random in the paper's environment; with chosen
+    (run or checkpoint), then the PDs and random in their environments; with chosen
     names, only those (agent: yours, else the shipped ones)."""
     paths = {}
     if "agent" in names and (not chosen or not (run or checkpoint)):
@@ -139,9 +139,9 @@ def stress_controllers(names, chosen, checkpoint, run):
         agent = runs.load_agent(path)
         controllers[name] = ((lambda a: lambda seed: evaluate.agent_controller(a))(agent), agent.env_kwargs)
         print(f"{name}: {path}")
-    for name in ("pd", "random"):
+    for name in ("pd", "pd-flow", "random"):
         if name in names:
-            controllers[name] = (evaluate.baseline_factory(name), {})
+            controllers[name] = (evaluate.baseline_factory(name), evaluate.BASELINE_ENV[name])
     return controllers, {n: evaluate.shown_path(p) for n, p in paths.items()}
 
 
@@ -151,7 +151,7 @@ def parse_args(argv=None):
     p.add_argument("--run", help="your run folder: its kept policy joins the table")
     p.add_argument("--checkpoint", help="a checkpoint file instead of a run")
     p.add_argument("--controller", help=f"comma list of {', '.join(evaluate.CONTROLLERS)} "
-                   "(default: the shipped policies, yours, pd and random)")
+                   "(default: the shipped policies, yours, pd, pd-flow and random)")
     p.add_argument("--episodes", type=int, default=STRESS_FLIGHTS, help="flights per cell")
     p.add_argument("--max-steps", type=int, default=quadenv.MAX_STEPS, help="episode cap in 0.01 s steps (20 s)")
     p.add_argument("--out", default=os.path.join("runs", "stress"), help="folder for stress.png")
@@ -159,7 +159,7 @@ def parse_args(argv=None):
     p.add_argument("--no-figures", action="store_true", help="only the table")
     args = p.parse_args(argv)
     args.chosen = args.controller is not None
-    args.names = [c for c in (args.controller or "agent,pd,random").split(",") if c]
+    args.names = [c for c in (args.controller or "agent,pd,pd-flow,random").split(",") if c]
     bad = [c for c in args.names if c not in evaluate.CONTROLLERS]
     if bad or not args.names:
         runs.fail(f"argument --controller: unknown {bad[0] if bad else ''!r} "

@@ -816,10 +816,10 @@ def test_time_left_counts_steps_of_the_recent_episodes_and_the_stop_rules_patien
     assert runs.time_left(rows, dict(cfg, max_minutes=5.0), 200, 210.0)[0] == pytest.approx(90.0)
     assert runs.time_left(rows, dict(cfg, decisions=12_000), 200, 210.0)[0] == pytest.approx(1000 * 0.02)
     assert runs.time_left(rows[:50], cfg, 50, 5.0)[0] == pytest.approx(350 * 10 * 0.01)
-    rule = dict(cfg, stop_after=4, eval_every=25)
+    rule = dict(cfg, stop_after=5, eval_every=25)
     assert runs.time_left(rows, rule, 200, 210.0) == (pytest.approx(400.0), " at most")   # none passes
     checks = [dict(scripted(9.0, True), episode=175), dict(scripted(8.0, True), episode=200)]
-    left, qualifier = runs.time_left(rows, rule, 200, 210.0, checks)      # 3 checks to go: 75 episodes
+    left, qualifier = runs.time_left(rows, rule, 200, 210.0, checks)   # stood 2 of 5: 75 episodes to go
     assert qualifier == "" and left == pytest.approx(75 * 100 * 0.02)
     run = runs.Run("unused", dict(cfg, report_every=10), {}, None, [], rows,
                    {"episode": 200, "total_steps": 11_000, "wall": 210.0, "validations": []})
@@ -848,10 +848,13 @@ def scripted(score, passes):
 def test_stop_rule_waits_for_a_passing_best_and_then_for_its_patience():
     rule = train.stop_when_it_flies
     history = [scripted(1.0, False), scripted(5.0, False), scripted(4.0, False), scripted(3.0, False)]
-    assert not rule(history, 2)                         # the best does not pass the bar
-    history += [scripted(9.0, True), scripted(8.0, True)]
-    assert not rule(history, 2)                         # 1 check since the passing best
-    assert rule(history + [scripted(9.0, True)], 2)     # a tie does not beat it: 2 checks
+    assert not rule(history, 1)                         # the best does not pass the bar
+    history.append(scripted(9.0, True))
+    assert rule(history, 1)                             # patience 1: the first passing check ends it
+    assert not rule(history, 2)                         # it has stood for 1 check of 2
+    history.append(scripted(8.0, True))
+    assert rule(history, 2) and not rule(history, 3)    # 2 checks, its own the first
+    assert rule(history + [scripted(9.0, True)], 3)     # a tie does not beat it: 3 checks
     assert not rule(history + [scripted(9.5, True)], 2)  # a new best restarts the count
     assert not rule(history + [scripted(8.0, True)] * 5, 0)   # patience 0: never
 
@@ -860,10 +863,10 @@ def test_a_run_stops_once_its_scripted_validation_stops_improving(tmp_path, caps
     scores = iter([(2.0, False), (9.0, True), (8.5, True), (9.0, True), (7.0, True), (9.9, True)])
     monkeypatch.setattr(train, "validate", lambda agent, cfg, best: scripted(*next(scores)))
     out = str(tmp_path / "run")
-    assert train.main(["--episodes", "40", "--eval-every", "2", "--stop-after", "3",
+    assert train.main(["--episodes", "40", "--eval-every", "2", "--stop-after", "4",
                        "--out", out] + TINY) == 0
     printed = capsys.readouterr().out
-    assert len(read_log(out)) == 10                     # best at episode 4, then 3 checks
+    assert len(read_log(out)) == 10                     # best at episode 4, and it stood 4 checks
     assert "kept policy: best.npz from episode 4," in printed and "passes the bar" in printed
     assert DDPG.load(os.path.join(out, "best.npz")).meta["validation"]["episode"] == 4
     assert train.main(["--resume", out, "--stop-after", "0", "--episodes", "12"]) == 0
@@ -892,6 +895,29 @@ def test_a_passing_candidate_is_confirmed_on_starts_of_its_own_before_it_is_kept
     unconfirmed = train.validate(None, dict(cfg, confirm_starts=0))
     assert len(asked) == 2 and unconfirmed["passes"]                          # no confirmation asked
     assert runs.rank(second) > runs.rank(dict(first, score=99.0))   # fails, however high its score
+
+
+def test_confirmation_asks_its_share_of_the_wall_starts(monkeypatch):
+    summaries = []
+
+    def summarise(flights):             # scripted: every Table III start survives, level; one crash at the wall
+        summaries.append(len(flights))
+        return {"survived": len(flights) - (len(summaries) % 2 == 0), "mean_abs_roll_deg": 1.0,
+                "mean_abs_pitch_deg": 1.0, "mean_abs_yaw_rate_dps": 5.0}
+    monkeypatch.setattr(evaluate, "run_episode", lambda env, controller, seed, options: None)
+    monkeypatch.setattr(evaluate, "summarise", summarise)
+    cfg = train.new_config({"preset": "improved"})
+    strict = train.confirmation(None, cfg)                                   # 29 of 30 at the wall
+    assert summaries == [30, 30] and strict["confirm_wall"] == 29 and not strict["passes"]
+    assert cfg["confirm_wall_share"] == 1.0 and train.new_config({})["confirm_wall_share"] == evaluate.WALL_SHARE
+    assert train.confirmation(None, dict(cfg, confirm_wall_share=0.9))["passes"]   # 29 >= 27 of 30
+
+
+def test_a_run_of_another_train_py_is_refused_on_resume_in_one_line():
+    cfg = train.new_config({"preset": "improved"})
+    del cfg["confirm_wall_share"]
+    with pytest.raises(runs.BadInput, match="no setting confirm_wall_share"):
+        train.resumed_config(cfg, {})
 
 
 def test_confirmation_flies_the_bar_on_test_and_wall_starts_of_its_own_seeds():
@@ -1780,7 +1806,8 @@ def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its
     assert robust["world"] == "real-room" and robust["reward"] == "improved"
     changed = {k for k, v in robust.items() if train.IMPROVED.get(k) != v}
     assert changed == {"world", "world_ramp", "hover_authority", "obs_extras", "actor_lr", "critic_lr",
-                       "batch_size", "preset", "noise_switch", "stop_after", "max_minutes"}   # the width of Table I
+                       "batch_size", "preset", "noise_switch", "stop_after", "max_minutes",
+                       "confirm_wall_share"}   # the width of Table I, the bar's share at the wall
     assert "range_rate" in robust["obs_extras"] and robust["hover_authority"] > quadenv.HOVER_AUTHORITY
     by_reward = train.new_config(train.parse_args(["--reward", "improved"])[1])
     by_preset = train.new_config(train.parse_args(["--preset", "improved"])[1])
@@ -1888,6 +1915,7 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
                   last={"test": flown(10, 3.0, 50.0), "wall": dict(flown(45, 0, 0), episodes=50)})]
     results = tmp_path / "results"
     runs.write_json(str(results / "improved.json"), {"experiment": "improved", "seeds": seeds})
+    runs.write_json(str(results / "earlier-stop.json"), {"experiment": "earlier-stop", "seeds": seeds})
     pd = {"test": flown(10, 0.25, 0.4), "wall": dict(flown(50, 0, 0), episodes=50)}
     runs.write_json(str(results / "baselines.json"), {"experiment": "baselines", "controllers": {
         "pd": pd, "random": {"test": flown(0, 50.0, 70.0), "wall": dict(flown(0, 0, 0), episodes=50)}}})
@@ -1898,9 +1926,10 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
     # asks Table III 10/10, roll, pitch < 5, yaw < 30 and 45 of 50 at the wall: seed 0 only
     assert ("| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) | 15 (10 to 20) | 1,000 | "
             "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in printed
-    assert "| nothing: the improved preset | `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) " in printed
+    assert ("| nothing: the improved preset, its earlier stop rule | `earlier-stop` | 2 | 10, 10 of 10 | "
+            "4.0 (3.0 to 5.0) ") in printed                          # the ablations' reference
     assert "| pd: hand-tuned cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in printed
-    assert ("| the last policy instead of the best (the improved runs) | `last` | 2 | 7, 10 of 10 | "
+    assert ("| the last policy instead of the best (the earlier-stop runs) | `last` | 2 | 7, 10 of 10 | "
             "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 2 (0 to 4) | 0 of 2 |") in printed
     assert "1 of 2 |" in printed.split("report: departures")[1].splitlines()[3]   # the improved row
     assert os.path.isfile(results / "learning_curves.png")
@@ -2336,6 +2365,33 @@ def test_flow_is_velocity_over_height_plus_the_rotation_by_hand():
     assert quadenv.flow_reading(level, 1.0, [0, 0, 0], [0.2, -0.1, 0.5]) == pytest.approx([-0.1, -0.2, 1.0, 1])
     tilted = rot_from_euler(math.radians(30), 0, 0).ravel().tolist()       # the axis slants: h = z / cos
     assert quadenv.flow_reading(tilted, 1.0, [0, 0, 0], [0, 0, 0])[2] == pytest.approx(1 / math.cos(math.radians(30)))
+
+
+def test_pd_flow_reads_back_the_body_velocity_the_flow_deck_saw():
+    yawed = rot_from_euler(0, 0, math.pi / 2).ravel().tolist()   # world +x is body -y
+    angvel = [0.2, -0.1, 0.0]
+    reading = quadenv.flow_reading(yawed, 2.0, [0.6, 0.0, 0.0], angvel)
+    obs = np.array(yawed + [0.0] * 3 + angvel + [3.0] * 14 + reading)
+    memory = {}
+    assert evaluate.flow_velocity(obs, memory) == pytest.approx((0.0, -0.6))     # body frame, m/s
+    blind = np.concatenate([obs[:-4], quadenv.FLOW_INVALID])
+    assert evaluate.flow_velocity(blind, memory) == pytest.approx((0.0, -0.6))   # the last valid one
+    assert evaluate.flow_velocity(blind, {}) == (0.0, 0.0)
+    e = QuadEnv(**evaluate.BASELINE_ENV["pd-flow"])
+    assert e.obs_dim == 33 and evaluate.baseline_factory("pd-flow")(0)(e.reset(seed=0)[0]).shape == (4,)
+
+
+def test_velocity_weight_scales_the_improved_rewards_velocity_penalty_only():
+    v = [1.0, 2.0, 2.0]                                                # |v|^2 = 9
+    base, heavy = QuadEnv(reward="improved"), QuadEnv(reward="improved", velocity_weight=1.0)
+    paper = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0)
+    t0 = base.reward_terms(paper, False, v, [0, 0, 0], [0.0] * 4, [0.0] * 4)
+    t1 = heavy.reward_terms(paper, False, v, [0, 0, 0], [0.0] * 4, [0.0] * 4)
+    assert t0["linear_velocity"] == pytest.approx(-0.9) and t1["linear_velocity"] == pytest.approx(-9.0)
+    assert {k: x for k, x in t0.items() if k != "linear_velocity"} == {k: x for k, x in t1.items() if k != "linear_velocity"}
+    assert QuadEnv(**heavy.kwargs()).weights == heavy.weights and base.weights == quadenv.IMPROVED_WEIGHTS
+    with pytest.raises(ValueError, match="velocity_weight"):
+        QuadEnv(velocity_weight=-1.0)
 
 
 @pytest.mark.parametrize("z, vel, euler", [(0.05, [0, 0, 0], 0), (4.2, [0, 0, 0], 0), (1.0, [8.0, 0, 0], 0),

@@ -40,6 +40,8 @@ SETTINGS = {
     "action": ("rotor", "hover", "rotor: commands in [0, 1] (IV.A); hover: u in [-1, 1] around 0.34"),
     "hover_authority": (quadenv.HOVER_AUTHORITY, quadenv.HOVER_AUTHORITY,
                         "action hover: rotor = 0.34 + authority u"),
+    "velocity_weight": (quadenv.IMPROVED_WEIGHTS["linear_velocity"],) * 2
+                       + ("reward improved: the weight of its |v|^2 penalty per decision (V.C)",),
     "obs_extras": ("", "prev_action,range_delta",
                    f"memory after the 29 inputs, from {','.join(quadenv.OBS_EXTRAS)}"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
@@ -68,14 +70,18 @@ SETTINGS = {
     "confirm_starts": (0, 30, "a policy that passes its validation and would be kept flies this many "
                               "more Table III starts and wall starts (seeds 60000 on), and is kept as "
                               "passing only if it passes them too (0: no confirmation)"),
+    "confirm_wall_share": (evaluate.WALL_SHARE, 1.0, "share of the confirmation's wall starts that must "
+                                                     "end contact-free (the bar's is 0.9; 1.0 leaves a "
+                                                     "policy no room to pass by luck)"),
     # run control: how long and how loudly; these may change on --resume
     "episodes": (2000, 2000, "episodes to train (the paper: 20,000)"),
     "max_minutes": (0.0, 0.0, "stop (and save) after this wall time in minutes (0: no limit)"),
     "checkpoint_every": (100, 100, "episodes between checkpoints"),
     "report_every": (10, 10, "episodes between progress lines"),
     "decisions": (0, 0, "stop (and save) after this many decisions in all (0: no limit)"),
-    "stop_after": (0, 4, "end the run once the best validation passes the nominal bar and "
-                         "N more checks have not beaten it (0: never)"),
+    "stop_after": (0, 1, "end the run once the best validation passes the nominal bar and has "
+                         "stood for N checks, its own the first: 1 ends the run at the first policy "
+                         "that passes (0: never)"),
 }
 RUN_CONTROL = ("episodes", "max_minutes", "decisions", "checkpoint_every", "report_every", "stop_after")
 CHOICES = {"reward": quadenv.REWARDS, "layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
@@ -90,6 +96,7 @@ ROBUST = dict(IMPROVED, world="real-room",   # wind, gusts, mass, thrust, lag, n
               obs_extras="prev_action,range_delta,range_rate,flow",   # a smoothed range rate; the flow deck
               actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
               batch_size=256,              # twice the rows per update (robust-batch-128: 128)
+              confirm_wall_share=evaluate.WALL_SHARE,   # the bar's share: a policy for a windy room
               stop_after=0, max_minutes=15.0)   # the whole ramp and more: 15 minutes, the best kept
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
@@ -117,7 +124,8 @@ def train(cfg, agent, env, run):
             if run.out_of_time() or run.episode >= cfg["episodes"] or run.out_of_decisions():
                 break
             if stop_when_it_flies(run.validations, cfg["stop_after"]):
-                run.say(f"validation has not beaten its best for {cfg['stop_after']} checks: stop")
+                run.say(f"the best validation passes and has stood for {cfg['stop_after']} "
+                        f"check{'s' if cfg['stop_after'] > 1 else ''}: stop")
                 break
             s = start_episode(cfg, env, run)
     return run.finish(agent, env)
@@ -187,7 +195,7 @@ def confirmation(agent, cfg):
     wall = evaluate.summarise([evaluate.run_episode(env, control, s, evaluate.start_options("wall", s))
                                for s in seeds])
     passes = evaluate.meets_bar(test["survived"], n, test["mean_abs_roll_deg"], test["mean_abs_pitch_deg"],
-                                test["mean_abs_yaw_rate_dps"]) and wall["survived"] >= evaluate.WALL_SHARE * n
+                                test["mean_abs_yaw_rate_dps"]) and wall["survived"] >= cfg["confirm_wall_share"] * n
     return {"passes": passes, "confirmed": passes, "confirm_survived": test["survived"],
             "confirm_wall": wall["survived"], "confirm_n": n}
 
@@ -198,12 +206,13 @@ def validation_flights(agent, env, n):
 
 
 def stop_when_it_flies(validations, patience):
-    """True once the best validation so far (runs.rank) passes the bar and the `patience`
-    checks after it have not beaten it: the policy flies and is no longer improving."""
+    """True once the best validation so far (runs.rank) passes the bar and has stood for
+    `patience` checks, its own the first (1: at once): the policy flies, and no later check
+    has beaten it."""
     if not patience or not validations:
         return False
     best = max(range(len(validations)), key=lambda i: runs.rank(validations[i]))   # the first of equals
-    return validations[best]["passes"] and len(validations) - 1 - best >= patience
+    return validations[best]["passes"] and len(validations) - best >= patience
 
 
 # ---- what a config builds
@@ -214,7 +223,7 @@ def make_env(cfg, world=None):
                            collision_penalty=cfg["collision_penalty"],
                            action_repeat=cfg["action_repeat"], action=cfg["action"],
                            obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
-                           hover_authority=cfg["hover_authority"],
+                           hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
                            world=quadworld.World(ranges) if ranges else None)
 
 
@@ -273,6 +282,10 @@ def new_config(given):
 def resumed_config(cfg, given):
     """A run's recorded config with the run-control flags given; any other setting that
     differs from the run's is refused, never silently ignored."""
+    unknown = sorted(set(SETTINGS) - set(cfg))
+    if unknown:
+        runs.fail(f"this run has no setting {', '.join(unknown)}: it was made by another train.py; "
+                  "start a new run")
     for name, value in given.items():
         if name not in RUN_CONTROL and value != cfg[name]:
             runs.fail(f"--{name.replace('_', '-')} cannot change when resuming (this run has "

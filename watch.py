@@ -160,7 +160,8 @@ def controller_and_env(args):
         agent = runs.load_agent(path)
         print(f"agent: {path}")
         return (lambda seed: evaluate.agent_controller(agent)), quadenv.QuadEnv(**agent.env_kwargs), "agent"
-    return evaluate.baseline_factory(args.controller), quadenv.QuadEnv(), args.controller
+    return (evaluate.baseline_factory(args.controller), quadenv.QuadEnv(**evaluate.BASELINE_ENV[args.controller]),
+            args.controller)
 
 
 def parse_args(argv=None):
