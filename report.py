@@ -553,7 +553,9 @@ def results_page(results, figures):
             "--out pretrained` flies the shipped policies, the PD, the PD with its velocity from the flow deck "
             "(`pd-flow`: the robust preset's sensors, no learning) and random from the same "
             "Table III starts in every world of `stress.py: STRESS`. A cell: flights "
-            "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed.\n\n"
+            "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed. Read `pd-flow` beside "
+            "`robust`: a row the PD passes and the policy fails is one its sensors allow and it has not "
+            "learned.\n\n"
             "<!-- report: stress -->\n" + stress_markdown(results["stress"]) + "\n\n"
             "![stress test](pretrained/stress.png)")
     if any("stress" in s["best"] for s in results.get("robust", {}).get("seeds", [])):

@@ -54,6 +54,7 @@ REAL_ROOM_BAR = {**{c: 19 for c in SINGLE}, "pillars 8": 19, "room 6 x 6 m": 19,
                  "all of the above": 18}   # the real-room policy's bar: contact-free flights of 20
 PRETRAINED = os.path.dirname(evaluate.PRETRAINED)
 SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "robust.npz")}
+COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", **evaluate.COLORS}
 
 
 def stress_env(kwargs, condition, max_steps):
@@ -105,7 +106,7 @@ def save_stress_figure(cells, out, seconds, sources):
         share = [100 * c["survived"] / c["flights"] for c in row]
         y = [i + (k - (len(names) - 1) / 2) * height for i in range(len(conditions))]
         label = f"{name} ({sources[name]})" if name in sources else f"{name}: {evaluate.CONTROLLER_TEXT[name]}"
-        ax.barh(y, share, height, label=label, color=evaluate.COLORS.get(name))
+        ax.barh(y, share, height, label=label, color=COLORS.get(name))
         for yi, s, c in zip(y, share, row):      # n/N on each bar, even an empty one
             ax.text(s + 1, yi, f"{c['survived']}/{c['flights']}", va="center", fontsize=7)
     ax.set_yticks(range(len(conditions)), conditions)
