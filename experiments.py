@@ -90,6 +90,8 @@ EXPERIMENTS = {
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
     "robust-uncapped": (ROBUST_UNCAPPED, (0, 1),
                         "does the robust preset stop at its 2000 episodes still learning? its 15 minutes bind"),
+    "robust-velocity-0.3": (["--preset", "robust", "--velocity-weight", "0.3"], (0, 1),
+                            "does a penalty on the speed squared three times the improved reward's teach the robust preset to hold still?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }

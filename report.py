@@ -42,6 +42,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-batch-128-more-pillars": "the robust preset with a minibatch of 128 and 4 to 12 pillars",
     "robust-uncapped": "the robust preset for its whole 15 minutes (no episode cap)",
     "robust-slow-ramp": "the robust preset for its whole 15 minutes, its world widening over 2000 episodes, not 1000",
+    "robust-velocity-0.3": "the robust preset, its penalty on the speed squared 0.3 instead of 0.1",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_REFERENCE = "batch-256"   # the bugs' runs without a bug: the same flags (experiments.py)
