@@ -135,10 +135,8 @@ class Adam:
         # the bias correction folded into the step size alpha_t: the form at the end of Kingma
         # & Ba's Section 2 (eps in the role of their eps-hat), and what Keras does
         alpha_t = self.lr * math.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
-        self.m *= b1                                       # m = b1 m + (1 - b1) g, in place
-        self.m += (1 - b1) * grad
-        self.v *= b2                                       # v = b2 v + (1 - b2) g^2, in place
-        self.v += (1 - b2) * grad * grad
+        self.m = b1 * self.m + (1 - b1) * grad
+        self.v = b2 * self.v + (1 - b2) * grad * grad
         self.theta -= alpha_t * self.m / (np.sqrt(self.v) + self.eps)
 
 
