@@ -35,7 +35,7 @@ LAYOUTS = {
 }
 REWARDS = ("paper", "improved", "paper-velocity")   # the last: eq. (10) and V.C's velocity penalties alone
 ACTIONS = ("rotor", "hover")  # rotor: a in [0, 1] (IV.A); hover: u in [-1, 1] around hover
-OBS_EXTRAS = ("prev_action", "range_delta", "range_rate", "flow")  # optional, after the 29
+OBS_EXTRAS = ("prev_action", "range_delta", "range_rate", "flow", "flow_velocity")  # optional, after the 29
 RANGE_RATE_TIME = 0.1   # s, "range_rate": each range's rate of change, smoothed over 0.1 s
 
 # The IMU saturates like a real one at its widest full-scale setting: +-16 g and
@@ -58,6 +58,7 @@ FLOW_HALF_FOV = math.radians(21)  # PMW3901's 42 deg field of view: the floor fi
 FLOW_NOISE = 0.2                  # rad/s per reading: an assumption, about a fifth of a pixel per 20 ms
 FLOW_HEIGHT_NOISE = 0.01          # fraction of the height, as the rangefinders (an assumption)
 FLOW_INVALID = [0.0, 0.0, 0.0, 0.0]   # what the deck reports when it cannot see the floor
+FLOW_VELOCITY_LIMIT = (GYRO_RANGE + FLOW_MAX_RATE) * FLOW_MAX_HEIGHT * 1.1   # m/s, flow_velocity's bound
 
 # ---- past the paper (V.C, VI): weights of the improved reward, per decision
 IMPROVED_WEIGHTS = {
@@ -192,6 +193,13 @@ def flow_reading(R, z, vel, angvel):
     return [flow_x, flow_y, h, 1.0]
 
 
+def flow_velocity(reading, gyro):
+    """The body-frame velocity over the floor [vx, vy] m/s that a flow reading says: flow_reading
+    solved for v with the gyro's rates; [0, 0] while the deck cannot see the floor."""
+    flow_x, flow_y, h, valid = reading
+    return [(gyro[1] - flow_x) * h, (-gyro[0] - flow_y) * h] if valid else [0.0, 0.0]
+
+
 def sample_initial_state(rng, init):
     """Table II / III: pos (3), vel (3), angvel (3) and a level quat (4) of random yaw."""
     pos = np.array([rng.normal(0.0, init["xy_std"]), rng.normal(0.0, init["xy_std"]),
@@ -241,6 +249,8 @@ class QuadEnv:
         for extra in obs_extras:
             if extra not in OBS_EXTRAS:
                 raise ValueError(f"unknown obs_extras {extra!r}: choose from {', '.join(OBS_EXTRAS)}")
+        if "flow_velocity" in obs_extras and "flow" not in list(obs_extras)[:list(obs_extras).index("flow_velocity")]:
+            raise ValueError("obs_extras flow_velocity reads the flow deck: give flow before it")
         if int(max_steps) < 1 or int(action_repeat) < 1:
             raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
         self.world = world          # None: the paper's room, nothing drawn
@@ -274,7 +284,7 @@ class QuadEnv:
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self.act_dim = self.model.nu                                           # 4
         self.extra_sizes = {"prev_action": self.act_dim, "range_delta": self.n_ranges,
-                            "range_rate": self.n_ranges, "flow": len(FLOW_INVALID)}   # after the 29
+                            "range_rate": self.n_ranges, "flow": len(FLOW_INVALID), "flow_velocity": 2}
         self.obs_dim = 9 + 3 + 3 + self.n_ranges + sum(self.extra_sizes[e] for e in self.obs_extras)  # 29
         self.observation_space = Box(*self._observation_bounds(self.extra_sizes))
         low = 0.0 if action == "rotor" else -1.0
@@ -290,7 +300,8 @@ class QuadEnv:
         lim = {"prev_action": (-HOVER_COMMAND / self.authority, (1 - HOVER_COMMAND) / self.authority),
                "range_delta": (-RANGE_CUTOFF, RANGE_CUTOFF),
                "range_rate": (-RANGE_CUTOFF / self.dt, RANGE_CUTOFF / self.dt),
-               "flow": ([-FLOW_MAX_RATE] * 2 + [0.0, 0.0], [FLOW_MAX_RATE] * 2 + [FLOW_MAX_HEIGHT * 1.1, 1.0])}
+               "flow": ([-FLOW_MAX_RATE] * 2 + [0.0, 0.0], [FLOW_MAX_RATE] * 2 + [FLOW_MAX_HEIGHT * 1.1, 1.0]),
+               "flow_velocity": (-FLOW_VELOCITY_LIMIT, FLOW_VELOCITY_LIMIT)}
         r = 1.0 + 1e-9   # rotation entries are cosines; the slack covers rounding
         block = lambda e, side: lim[e][side] if e == "flow" else [lim[e][side]] * sizes[e]
         lo = [[-r] * 9, -IMU_LIMITS, [0.0] * n] + [block(e, 0) for e in self.obs_extras]
@@ -309,7 +320,8 @@ class QuadEnv:
         blocks = [np.full(9, b["R"]), np.full(3, b["acc"]), np.full(3, b["gyro"]),
                   np.full(self.n_ranges, b["ranges"])]
         extra = {"prev_action": np.ones(self.act_dim), "range_delta": np.full(self.n_ranges, 0.05),
-                 "range_rate": np.ones(self.n_ranges), "flow": np.array([1.0, 1.0, FLOW_MAX_HEIGHT, 1.0])}
+                 "range_rate": np.ones(self.n_ranges), "flow": np.array([1.0, 1.0, FLOW_MAX_HEIGHT, 1.0]),
+                 "flow_velocity": np.ones(2)}
         return np.concatenate(blocks + [extra[e] for e in self.obs_extras])
 
     def kwargs(self):
@@ -327,7 +339,7 @@ class QuadEnv:
         mujoco.mj_getState(self.model, self.data, physics, sig)
         return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
                 "truth": self._truth, "u_prev": self._u_prev,
-                "ranges_prev": self._seen_prev, "range_rate": self._rate, "flow": self._flow,
+                "ranges_prev": self._seen_prev, "range_rate": self._rate, "flow": self._flow, "flow_velocity": self._flow_v,
                 "world": self.world and self.world.get_state(),
                 "rng": None if self.np_random is None else self.np_random.bit_generator.state}
 
@@ -340,7 +352,7 @@ class QuadEnv:
         mujoco.mj_forward(self.model, self.data)
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
         self._u_prev, self._seen_prev = state["u_prev"], state["ranges_prev"]
-        self._rate, self._flow = state["range_rate"], state["flow"]
+        self._rate, self._flow, self._flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
         self._last_info = dict(zip(("pos", "vel", "angvel"), self._kinematics()))
         self.np_random = np.random.default_rng()
         if state["rng"] is not None:
@@ -376,6 +388,7 @@ class QuadEnv:
         self._seen_prev = None                  # so the first range_delta is 0
         self._rate = [0.0] * self.n_ranges      # and range_rate starts at rest
         self._flow = None                       # the flow deck's first reading is its own
+        self._flow_v = [0.0, 0.0]               # and flow_velocity starts at rest
         obs = self._observation(self._u_prev)
         return obs, self._info(self._u_prev, collided=False, unstable=False)
 
@@ -462,6 +475,7 @@ class QuadEnv:
         imu = [clip(x, -lim, lim) for x, lim in zip(reported[9:15], IMU_FULL_SCALE)]   # saturation
         ranges = reported[15:]
         obs = reported[:9] + imu + ranges
+        self._gyro_seen = imu[3:]                                      # for flow_velocity
         if self.obs_extras:
             prev = ranges if self._seen_prev is None else self._seen_prev
             delta = [x - y for x, y in zip(ranges, prev)]              # m, since the last decision
@@ -480,7 +494,13 @@ class QuadEnv:
         if name == "flow":                             # a sensor, one decision late
             now = self._flow_now()
             reported, self._flow = (now if self._flow is None else self._flow), now
+            self._flow_seen = reported
             return reported
+        if name == "flow_velocity":                    # the flow reported above, solved for v and
+            if self._flow_seen[3]:                     # low-passed like range_rate; held while blind
+                v, keep = flow_velocity(self._flow_seen, self._gyro_seen), self._rate_keep
+                self._flow_v = [keep * a + (1 - keep) * b for a, b in zip(self._flow_v, v)]
+            return self._flow_v
         if name == "range_delta":
             return delta                               # m, since the last decision
         keep, dt = self._rate_keep, self.dt            # "range_rate": m/s, low-passed, so that

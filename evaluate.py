@@ -88,11 +88,10 @@ def pd_controller(dt, flow=False):
 
 # ---- starts
 def flow_velocity(obs, memory):
-    """Body-frame (vx, vy) m/s from the flow deck, the last 4 inputs: env.flow_reading solved
-    for v, (omega_y - flow_x) h and (-omega_x - flow_y) h; the last valid one while it sees nothing."""
-    flow_x, flow_y, h, valid = obs[-4:]
-    if valid:
-        memory["flow_v"] = ((obs[13] - flow_x) * h, (-obs[12] - flow_y) * h)
+    """Body-frame (vx, vy) m/s from the flow deck, the last 4 inputs (env.flow_velocity, with
+    the gyro); the last valid one while it sees nothing."""
+    if obs[-1]:
+        memory["flow_v"] = tuple(quadenv.flow_velocity(list(obs[-4:]), list(obs[12:15])))
     return memory.get("flow_v", (0.0, 0.0))
 
 

@@ -368,7 +368,11 @@ double quad_policy_bench(const float obs[QUAD_POLICY_OBS_DIM], int n)
 def load_agent(path):
     """(agent, its environment) of a checkpoint; one clear line if it is not one."""
     agent = runs.load_agent(path)
-    return agent, quadenv.QuadEnv(**agent.env_kwargs)
+    e = quadenv.QuadEnv(**agent.env_kwargs)
+    missing = [name for name in e.obs_extras if name not in MEMORY_BLOCKS]
+    if missing:
+        runs.fail(f"{path}: its memory input {missing[0]} has no C version here (export.py: MEMORY_BLOCKS)")
+    return agent, e
 
 
 def write_export(agent, e, path, out, int8=False):

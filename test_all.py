@@ -2381,6 +2381,40 @@ def test_pd_flow_reads_back_the_body_velocity_the_flow_deck_saw():
     assert e.obs_dim == 33 and evaluate.baseline_factory("pd-flow")(0)(e.reset(seed=0)[0]).shape == (4,)
 
 
+def test_flow_velocity_solves_the_flow_reading_for_the_velocity_by_hand():
+    yawed = rot_from_euler(0, 0, math.pi / 2).ravel().tolist()       # world +x is body -y
+    gyro = [0.2, -0.1, 0.0]
+    reading = quadenv.flow_reading(yawed, 2.0, [0.6, 0.0, 0.0], gyro)
+    assert quadenv.flow_velocity(reading, gyro) == pytest.approx([0.0, -0.6])   # m/s, body frame
+
+
+def test_the_flow_velocity_block_is_the_flow_block_solved_for_v_low_passed_and_held_while_blind():
+    with pytest.raises(ValueError, match="give flow before it"):
+        QuadEnv(obs_extras=["flow_velocity", "flow"])
+    e = QuadEnv(obs_extras=["flow", "flow_velocity"])
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0.0, 0.0], "angvel": [0, 0, 0]})
+    keep, before = math.exp(-e.dt / quadenv.RANGE_RATE_TIME), [0.0, 0.0]
+    for _ in range(5):                                   # block = keep block' + (1 - keep) v(flow block)
+        flow, gyro = list(obs[-6:-2]), list(obs[12:15])
+        assert flow[3] == 1.0 and e.obs_dim == 35
+        want = [keep * b + (1 - keep) * v for b, v in zip(before, quadenv.flow_velocity(flow, gyro))]
+        assert list(obs[-2:]) == pytest.approx(want, abs=1e-12)
+        before, obs = want, e.step(np.full(4, 0.34))[0]
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 5.0], **STILL})   # beyond the ranger's 4 m
+    assert obs[-3] == 0.0 and list(obs[-2:]) == [0.0, 0.0]            # nothing seen: held at rest
+
+
+def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys):
+    import export
+    e = QuadEnv(obs_extras=["flow", "flow_velocity"])
+    agent = DDPG(e.obs_dim, e.act_dim, hidden=[4])
+    agent.env_kwargs = e.kwargs()
+    agent.save(str(tmp_path / "fv.npz"))
+    assert export.main([str(tmp_path / "fv.npz"), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "flow_velocity has no C version" in err[0]
+
+
 def test_velocity_weight_scales_the_improved_rewards_velocity_penalty_only():
     v = [1.0, 2.0, 2.0]                                                # |v|^2 = 9
     base, heavy = QuadEnv(reward="improved"), QuadEnv(reward="improved", velocity_weight=1.0)
@@ -2453,7 +2487,8 @@ def test_walls_move_with_the_room_and_leaving_it_is_a_crash():
 def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_after_a_resume():
     def make():
         return varied(quadworld.WORLDS["real-room"], reward="improved", action="hover", action_repeat=2,
-                      obs_extras=["prev_action", "range_delta", "range_rate", "flow"], hover_authority=0.25)
+                      obs_extras=["prev_action", "range_delta", "range_rate", "flow", "flow_velocity"],
+                      hover_authority=0.25)
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)
     for _ in range(20):
