@@ -249,7 +249,8 @@ class QuadEnv:
         for extra in obs_extras:
             if extra not in OBS_EXTRAS:
                 raise ValueError(f"unknown obs_extras {extra!r}: choose from {', '.join(OBS_EXTRAS)}")
-        if "flow_velocity" in obs_extras and "flow" not in list(obs_extras)[:list(obs_extras).index("flow_velocity")]:
+        extras = list(obs_extras)
+        if "flow_velocity" in extras and "flow" not in extras[:extras.index("flow_velocity")]:
             raise ValueError("obs_extras flow_velocity reads the flow deck: give flow before it")
         if int(max_steps) < 1 or int(action_repeat) < 1:
             raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
@@ -339,7 +340,8 @@ class QuadEnv:
         mujoco.mj_getState(self.model, self.data, physics, sig)
         return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
                 "truth": self._truth, "u_prev": self._u_prev,
-                "ranges_prev": self._seen_prev, "range_rate": self._rate, "flow": self._flow, "flow_velocity": self._flow_v,
+                "ranges_prev": self._seen_prev, "range_rate": self._rate, "flow": self._flow,
+                "flow_velocity": self._flow_v,
                 "world": self.world and self.world.get_state(),
                 "rng": None if self.np_random is None else self.np_random.bit_generator.state}
 

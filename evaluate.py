@@ -86,7 +86,6 @@ def pd_controller(dt, flow=False):
     return act
 
 
-# ---- starts
 def flow_velocity(obs, memory):
     """Body-frame (vx, vy) m/s from the flow deck, the last 4 inputs (env.flow_velocity, with
     the gyro); the last valid one while it sees nothing."""
@@ -103,6 +102,7 @@ def baseline_factory(name):
     return lambda seed: pd_controller(0.01, flow=name == "pd-flow")   # s per decision: quad.xml's timestep
 
 
+# ---- starts
 def wall_start(rng):
     """Level, 1.5 m from a random wall, random height in [2, 4] m, 1 m/s straight at it."""
     normal = [np.array(v, float) for v in ((1, 0), (-1, 0), (0, 1), (0, -1))][rng.integers(4)]
@@ -476,8 +476,8 @@ def build_controllers(args):
         print(f"agent: {label}")
     for name in ("random", "pd", "pd-flow"):
         if name in args.names:
-            controllers[name] = (baseline_factory(name), quadenv.QuadEnv(layout=layout, max_steps=args.max_steps,
-                                                                         **BASELINE_ENV[name]))
+            env = quadenv.QuadEnv(layout=layout, max_steps=args.max_steps, **BASELINE_ENV[name])
+            controllers[name] = (baseline_factory(name), env)
     return controllers, out or os.path.join("runs", "eval"), label
 
 

@@ -96,7 +96,7 @@ ROBUST = dict(IMPROVED, world="real-room",   # wind, gusts, mass, thrust, lag, n
               obs_extras="prev_action,range_delta,range_rate,flow",   # a smoothed range rate; the flow deck
               actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
               batch_size=256,              # twice the rows per update (robust-batch-128: 128)
-              confirm_wall_share=evaluate.WALL_SHARE,   # the bar's share: a policy for a windy room
+              confirm_wall_share=evaluate.WALL_SHARE,   # the bar's 27 of 30, as its experiments ran
               stop_after=0, max_minutes=15.0)   # the whole ramp and more: 15 minutes, the best kept
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
@@ -194,8 +194,9 @@ def confirmation(agent, cfg):
     test = evaluate.summarise([evaluate.run_episode(env, control, s, {"init": "test"}) for s in seeds])
     wall = evaluate.summarise([evaluate.run_episode(env, control, s, evaluate.start_options("wall", s))
                                for s in seeds])
-    passes = evaluate.meets_bar(test["survived"], n, test["mean_abs_roll_deg"], test["mean_abs_pitch_deg"],
-                                test["mean_abs_yaw_rate_dps"]) and wall["survived"] >= cfg["confirm_wall_share"] * n
+    passes = (evaluate.meets_bar(test["survived"], n, test["mean_abs_roll_deg"], test["mean_abs_pitch_deg"],
+                                 test["mean_abs_yaw_rate_dps"])
+              and wall["survived"] >= cfg["confirm_wall_share"] * n)
     return {"passes": passes, "confirmed": passes, "confirm_survived": test["survived"],
             "confirm_wall": wall["survived"], "confirm_n": n}
 
