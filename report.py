@@ -43,6 +43,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-uncapped": "the robust preset for its whole 15 minutes (no episode cap)",
     "robust-slow-ramp": "the robust preset for its whole 15 minutes, its world widening over 2000 episodes, not 1000",
     "robust-velocity-0.3": "the robust preset, its penalty on the speed squared 0.3 instead of 0.1",
+    "robust-flow-velocity": "the robust preset with the flow deck's velocity, low-passed, among its inputs",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_REFERENCE = "batch-256"   # the bugs' runs without a bug: the same flags (experiments.py)
