@@ -93,7 +93,7 @@ EXPERIMENTS = {
     "robust-velocity-0.3": (["--preset", "robust", "--velocity-weight", "0.3"], (0, 1),
                             "does a penalty on the speed squared three times the improved reward's teach the robust preset to hold still?"),
     "robust-flow-velocity": (["--preset", "robust", "--obs-extras",
-                              "prev_action,range_delta,range_rate,flow,flow_velocity"], (0, 1),
+                              "prev_action,range_delta,range_rate,flow,flow_velocity"], (0, 1, 2),
                              "does the flow deck's velocity, low-passed, teach the robust preset to hold still?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
