@@ -68,7 +68,11 @@ def env_physics_us(e, raw=False):
     rng = np.random.default_rng(0)
     e.reset(seed=0)
     m, d, total, n = e.model, e.data, 0.0, 3000
-    advance = (lambda: mujoco.mj_step(m, d) or True) if raw else e._advance
+
+    def bare_step():
+        mujoco.mj_step(m, d)
+        return True                     # _advance's "still finite"; the reset below catches a crash
+    advance = bare_step if raw else e._advance
     for a in rng.uniform(e.action_space.low, e.action_space.high, (n, e.act_dim)):
         d.ctrl[:] = e.rotor_commands(a.tolist())
         t0 = time.perf_counter()

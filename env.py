@@ -477,20 +477,19 @@ class QuadEnv:
         imu = [clip(x, -lim, lim) for x, lim in zip(reported[9:15], IMU_FULL_SCALE)]   # saturation
         ranges = reported[15:]
         obs = reported[:9] + imu + ranges
-        self._gyro_seen = imu[3:]                                      # for flow_velocity
         if self.obs_extras:
             prev = ranges if self._seen_prev is None else self._seen_prev
             delta = [x - y for x, y in zip(ranges, prev)]              # m, since the last decision
             for e in self.obs_extras:
-                obs += self._extra(e, delta, u)
+                obs += self._extra(e, delta, u, imu)
         self._seen_prev = ranges
         self._last_obs = np.array(obs)  # kept so that a diverged step can report the last finite reading
         return self._last_obs
 
-    def _extra(self, name, delta, u):
+    def _extra(self, name, delta, u, imu):
         """One block of the observation after the paper's 29 (the paper has none), a list;
         delta (n floats): each range's change since the last decision, u (4 floats): the
-        command just sent."""
+        command just sent, imu (6 floats): the accelerometer and gyro as reported."""
         if name == "prev_action":
             return u
         if name == "flow":                             # a sensor, one decision late
@@ -500,7 +499,7 @@ class QuadEnv:
             return reported
         if name == "flow_velocity":                    # the flow reported above, solved for v and
             if self._flow_seen[3]:                     # low-passed like range_rate; held while blind
-                v, keep = flow_velocity(self._flow_seen, self._gyro_seen), self._rate_keep
+                v, keep = flow_velocity(self._flow_seen, imu[3:]), self._rate_keep
                 self._flow_v = [keep * a + (1 - keep) * b for a, b in zip(self._flow_v, v)]
             return self._flow_v
         if name == "range_delta":
