@@ -21,13 +21,15 @@ if __name__ == "__main__":
     runs.import_mujoco_or_exit("compare.py")   # a bad MUJOCO_GL: one line, before any work
 import env as quadenv
 import evaluate
+import figures
+import sensors
 
 
 def kept_policy_row(folder, episodes, max_steps):
     """(kept checkpoint's name, the run's last log row, its Table III summary) of one run."""
     path = runs.checkpoint_of(folder)
     agent = runs.load_agent(path)
-    env = quadenv.QuadEnv(**dict(agent.env_kwargs, max_steps=max_steps))
+    env = sensors.make_env(**dict(agent.env_kwargs, max_steps=max_steps))
     summary, _ = evaluate.evaluate({"agent": (lambda seed: evaluate.agent_controller(agent), env)},
                                    "test", episodes)
     log = runs.read_log_rows(folder)
@@ -77,7 +79,7 @@ def plot_compare(folders, out):
     axes[1, 2].legend(handles, labels, loc="center", title="run")
     fig.suptitle(f"{len(folders)} training runs compared")
     fig.tight_layout()
-    path = evaluate.savefig(fig, out, "compare.png")
+    path = figures.savefig(fig, out, "compare.png")
     plt.close(fig)
     return path
 

@@ -185,22 +185,18 @@ class DDPG:
         self.obs_dim, self.act_dim, self.dtype = S, A, dt
         self.batch_size, self.gamma, self.tau = batch_size, gamma, tau
         self.obs_scale = np.ones(S, dt) if obs_scale is None else np.array(obs_scale, dt)  # (S,)
-        self.act_low = np.array(self.config["act_low"], dt)      # (A,) the action box
-        self.act_high = np.array(self.config["act_high"], dt)
+        self.act_low, self.act_high = (np.array(self.config[k], dt) for k in ("act_low", "act_high"))  # (A,)
         # a = a_off + a_gain y maps the actor's output y ([0, 1]; [-1, 1] for tanh) onto the box
         span = self.act_high - self.act_low
-        if actor_out == "tanh":
-            self.a_off, self.a_gain = self.act_low + span / 2, span / 2
-        else:
-            self.a_off, self.a_gain = self.act_low.copy(), span
+        self.a_off, self.a_gain = ((self.act_low + span / 2, span / 2) if actor_out == "tanh"
+                                   else (self.act_low.copy(), span))
         self.actor = MLP([S, *hidden, A], actor_out, (seed, 1), dt, last_init=LAST_INIT)  # Fig. 4
         self.critic = MLP([S + A, *hidden, 1], "linear", (seed, 2), dt)                  # Fig. 5
         self.action_columns = slice(S, S + A)              # where a sits in the critic's input [s, a]
         # the critic approximates Q^mu(s, a) of eq. (2); Q(s, mu(s)) is then V^mu(s), eq. (1)
         self.actor_targ = MLP([S, *hidden, A], actor_out, (seed, 1), dt)
         self.critic_targ = MLP([S + A, *hidden, 1], "linear", (seed, 2), dt)
-        self.actor_targ.theta[...] = self.actor.theta      # targets start as exact copies
-        self.critic_targ.theta[...] = self.critic.theta    # targets start as exact copies
+        self.actor_targ.theta[...], self.critic_targ.theta[...] = self.actor.theta, self.critic.theta  # copies
         self.actor_opt = Adam(self.actor.theta, actor_lr)
         self.critic_opt = Adam(self.critic.theta, critic_lr)
         self.buffer = ReplayBuffer(buffer_size, S, A, dt)
@@ -274,18 +270,16 @@ class DDPG:
     def save(self, path, buffer=False, meta=None):
         """Write one .npz atomically: four networks, Adam states, rng, config, env_kwargs, meta
         (default self.meta) and, if buffer, the replay buffer."""
-        meta = self.meta if meta is None else meta
         z = {"format": np.array(FORMAT), "config": np.array(json.dumps(self.config)),
              "steps": np.array(self.steps), "obs_scale": self.obs_scale,
              "rng_state": np.array(json.dumps(self.rng.bit_generator.state)),
              "env_kwargs": np.array(json.dumps(self.env_kwargs)),
-             "meta": np.array(json.dumps(meta))}
+             "meta": np.array(json.dumps(self.meta if meta is None else meta))}
         for name in ("actor", "critic", "actor_targ", "critic_targ"):
             z[name] = getattr(self, name).theta
         for name in ("actor_opt", "critic_opt"):
             opt = getattr(self, name)
-            z[name + "_m"], z[name + "_v"] = opt.m, opt.v
-            z[name + "_t"] = np.array(opt.t)
+            z.update({name + "_m": opt.m, name + "_v": opt.v, name + "_t": np.array(opt.t)})
         if buffer:
             D, n = self.buffer, self.buffer.size
             z.update(buffer_s=D.s[:n], buffer_a=D.a[:n], buffer_r=D.r[:n], buffer_s2=D.s2[:n],
@@ -326,8 +320,8 @@ class DDPG:
                 _fill(getattr(agent, name).theta, z[name], name)
             for name in ("actor_opt", "critic_opt"):
                 opt = getattr(agent, name)
-                _fill(opt.m, z[name + "_m"], name + "_m")
-                _fill(opt.v, z[name + "_v"], name + "_v")
+                for key in ("m", "v"):
+                    _fill(getattr(opt, key), z[f"{name}_{key}"], f"{name}_{key}")
                 opt.t = int(z[name + "_t"])
             agent.steps = int(z["steps"])
             agent.rng.bit_generator.state = json.loads(str(z["rng_state"]))

@@ -3,7 +3,8 @@
 QuadEnv follows Gymnasium's calling convention (reset -> (obs, info), step ->
 (obs, r, terminated, truncated, info)) without depending on Gymnasium. Reading order:
 the numbers of IV.A, the reward terms of eq. (7) to (10) and the improved ones, small
-helpers, then QuadEnv. The world that varies is world.py, Gymnasium's view gymnasium_env.py.
+helpers, then QuadEnv. The world that varies is world.py, the real room's extra inputs (the
+flow deck) sensors.py, Gymnasium's view gymnasium_env.py.
 """
 import math
 import os
@@ -35,8 +36,7 @@ LAYOUTS = {
 }
 REWARDS = ("paper", "improved", "paper-velocity")   # the last: eq. (10) and V.C's velocity penalties alone
 ACTIONS = ("rotor", "hover")  # rotor: a in [0, 1] (IV.A); hover: u in [-1, 1] around hover
-OBS_EXTRAS = ("prev_action", "range_delta", "range_rate", "flow", "flow_velocity")  # optional, after the 29
-RANGE_RATE_TIME = 0.1   # s, "range_rate": each range's rate of change, smoothed over 0.1 s
+OBS_EXTRAS = ("prev_action", "range_delta")   # optional memory after the 29; sensors.py adds more
 
 # The IMU saturates like a real one at its widest full-scale setting: +-16 g and
 # +-2000 deg/s (InvenSense MPU-6000/6050 and TDK ICM-42688-P datasheets). Readings
@@ -45,20 +45,6 @@ ACC_RANGE = 16 * 9.81                 # m/s^2
 GYRO_RANGE = math.radians(2000.0)     # rad/s
 IMU_LIMITS = np.array([ACC_RANGE] * 3 + [GYRO_RANGE] * 3)
 IMU_FULL_SCALE = IMU_LIMITS.tolist()  # the same, as the floats each step clips with
-
-# The optical-flow deck (obs_extras "flow", past the paper): a downward camera and a
-# time-of-flight ranger under the drone, as Bitcraze's Flow deck v2 carries them (PixArt
-# PMW3901, ST VL53L1x). It reports the flow of the floor seen through the camera, in rad/s,
-# the height along its axis, and whether the reading is valid; one decision late.
-FLOW_MAX_RATE = 7.4               # rad/s, PMW3901 datasheet: the fastest flow it tracks
-FLOW_MIN_HEIGHT = 0.08            # m, PMW3901: its lens focuses from 80 mm
-FLOW_MAX_HEIGHT = 4.0             # m, VL53L1x in its long-distance mode
-FLOW_HALF_FOV = math.radians(21)  # PMW3901's 42 deg field of view: the floor fills it while the
-                                  # drone tilts less than 90 - 21 deg
-FLOW_NOISE = 0.2                  # rad/s per reading: an assumption, about a fifth of a pixel per 20 ms
-FLOW_HEIGHT_NOISE = 0.01          # fraction of the height, as the rangefinders (an assumption)
-FLOW_INVALID = [0.0, 0.0, 0.0, 0.0]   # what the deck reports when it cannot see the floor
-FLOW_VELOCITY_LIMIT = (GYRO_RANGE + FLOW_MAX_RATE) * FLOW_MAX_HEIGHT * 1.1   # m/s, flow_velocity's bound
 
 # ---- past the paper (V.C, VI): weights of the improved reward, per decision
 IMPROVED_WEIGHTS = {
@@ -175,31 +161,6 @@ def inside_room(pos, half_width=ROOM_HALF_WIDTH):
     return abs(pos[0]) < half_width and abs(pos[1]) < half_width and 0.0 < pos[2] < ROOM_HEIGHT
 
 
-def flow_reading(R, z, vel, angvel):
-    """What the flow deck measures, without noise: [flow_x, flow_y (rad/s), height (m), 1], or
-    FLOW_INVALID. R: 9 floats row-major, z: height of the body (m), vel: world velocity (3),
-    angvel: body rates (3). A floor point straight below moves across the camera at
-    (omega_y - v_x / h, -omega_x - v_y / h), v the velocity in the body frame and h the
-    distance along the camera's axis: no privileged velocity, only velocity over height."""
-    cos_tilt = R[8]                                            # the camera looks along body -z
-    if cos_tilt <= math.sin(FLOW_HALF_FOV):                    # tilted too far to see only floor
-        return FLOW_INVALID
-    h = z / cos_tilt
-    vx = R[0] * vel[0] + R[3] * vel[1] + R[6] * vel[2]         # (R^T v)_x: body frame
-    vy = R[1] * vel[0] + R[4] * vel[1] + R[7] * vel[2]
-    flow_x, flow_y = angvel[1] - vx / h, -angvel[0] - vy / h
-    if not FLOW_MIN_HEIGHT <= h <= FLOW_MAX_HEIGHT or max(abs(flow_x), abs(flow_y)) > FLOW_MAX_RATE:
-        return FLOW_INVALID
-    return [flow_x, flow_y, h, 1.0]
-
-
-def flow_velocity(reading, gyro):
-    """The body-frame velocity over the floor [vx, vy] m/s that a flow reading says: flow_reading
-    solved for v with the gyro's rates; [0, 0] while the deck cannot see the floor."""
-    flow_x, flow_y, h, valid = reading
-    return [(gyro[1] - flow_x) * h, (-gyro[0] - flow_y) * h] if valid else [0.0, 0.0]
-
-
 def sample_initial_state(rng, init):
     """Table II / III: pos (3), vel (3), angvel (3) and a level quat (4) of random yaw."""
     pos = np.array([rng.normal(0.0, init["xy_std"]), rng.normal(0.0, init["xy_std"]),
@@ -236,22 +197,21 @@ class QuadEnv:
     the hover command) and obs_extras (memory appended after the paper's 29 inputs).
     world: None (the paper's room), or an object that varies the drone and the air
     (world.World); kwargs() leaves it out, so QuadEnv(**env.kwargs()) is the paper's room.
+    sensors: None, or an object that adds the obs_extras past OBS_EXTRAS (sensors.Sensors).
     """
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
-                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"]):
+                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"], sensors=None):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
                 raise ValueError(f"unknown {name} {value!r}: choose from {', '.join(allowed)}")
         for extra in obs_extras:
-            if extra not in OBS_EXTRAS:
-                raise ValueError(f"unknown obs_extras {extra!r}: choose from {', '.join(OBS_EXTRAS)}")
-        extras = list(obs_extras)
-        if "flow_velocity" in extras and "flow" not in extras[:extras.index("flow_velocity")]:
-            raise ValueError("obs_extras flow_velocity reads the flow deck: give flow before it")
+            if extra not in OBS_EXTRAS + (sensors.names if sensors else ()):
+                raise ValueError(f"unknown obs_extras {extra!r}: choose from {', '.join(OBS_EXTRAS)}, "
+                                 "or build with sensors.make_env for the inputs of sensors.py")
         if int(max_steps) < 1 or int(action_repeat) < 1:
             raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
         self.world = world          # None: the paper's room, nothing drawn
@@ -269,7 +229,6 @@ class QuadEnv:
         self.model = compile_model(layout, world)
         self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep * self.action_repeat   # s per decision
-        self._rate_keep = math.exp(-self.dt / RANGE_RATE_TIME)      # range_rate's low pass, per decision
         self._body = self.model.body("quad").id
         self._acc = self.model.sensor("accel").adr[0]
         self._gyro = self.model.sensor("gyro").adr[0]
@@ -284,10 +243,13 @@ class QuadEnv:
         self._R, self._sensors = self.data.xmat[self._body], self.data.sensordata[self._acc:]
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
         self.act_dim = self.model.nu                                           # 4
+        self.sensors = sensors
+        if sensors:
+            sensors.attach(self)
         self.extra_sizes = {"prev_action": self.act_dim, "range_delta": self.n_ranges,
-                            "range_rate": self.n_ranges, "flow": len(FLOW_INVALID), "flow_velocity": 2}
+                            **(sensors.sizes if sensors else {})}
         self.obs_dim = 9 + 3 + 3 + self.n_ranges + sum(self.extra_sizes[e] for e in self.obs_extras)  # 29
-        self.observation_space = Box(*self._observation_bounds(self.extra_sizes))
+        self.observation_space = Box(*self._observation_bounds())
         low = 0.0 if action == "rotor" else -1.0
         self.action_space = Box(np.full(self.act_dim, low), np.ones(self.act_dim))
         self._uses_u = reward == "improved" or "prev_action" in self.obs_extras
@@ -295,16 +257,13 @@ class QuadEnv:
         self.half_width = ROOM_HALF_WIDTH   # the walls' distance from the centre (a world may move them)
         self.t = 0
 
-    def _observation_bounds(self, sizes):
+    def _observation_bounds(self):
         """low, high (obs_dim,): R in [-1, 1], the IMU within its full scale, ranges in [0, 3] m."""
-        n = self.n_ranges
-        lim = {"prev_action": (-HOVER_COMMAND / self.authority, (1 - HOVER_COMMAND) / self.authority),
-               "range_delta": (-RANGE_CUTOFF, RANGE_CUTOFF),
-               "range_rate": (-RANGE_CUTOFF / self.dt, RANGE_CUTOFF / self.dt),
-               "flow": ([-FLOW_MAX_RATE] * 2 + [0.0, 0.0], [FLOW_MAX_RATE] * 2 + [FLOW_MAX_HEIGHT * 1.1, 1.0]),
-               "flow_velocity": (-FLOW_VELOCITY_LIMIT, FLOW_VELOCITY_LIMIT)}
+        n, a = self.n_ranges, self.act_dim
+        lim = {"prev_action": ([-HOVER_COMMAND / self.authority] * a, [(1 - HOVER_COMMAND) / self.authority] * a),
+               "range_delta": ([-RANGE_CUTOFF] * n, [RANGE_CUTOFF] * n), **(self.sensors.bounds if self.sensors else {})}
         r = 1.0 + 1e-9   # rotation entries are cosines; the slack covers rounding
-        block = lambda e, side: lim[e][side] if e == "flow" else [lim[e][side]] * sizes[e]
+        block = lambda e, side: lim[e][side]
         lo = [[-r] * 9, -IMU_LIMITS, [0.0] * n] + [block(e, 0) for e in self.obs_extras]
         hi = [[r] * 9, IMU_LIMITS, [RANGE_CUTOFF] * n] + [block(e, 1) for e in self.obs_extras]
         return np.concatenate(lo), np.concatenate(hi)
@@ -321,9 +280,8 @@ class QuadEnv:
         blocks = [np.full(9, b["R"]), np.full(3, b["acc"]), np.full(3, b["gyro"]),
                   np.full(self.n_ranges, b["ranges"])]
         extra = {"prev_action": np.ones(self.act_dim), "range_delta": np.full(self.n_ranges, 0.05),
-                 "range_rate": np.ones(self.n_ranges), "flow": np.array([1.0, 1.0, FLOW_MAX_HEIGHT, 1.0]),
-                 "flow_velocity": np.ones(2)}
-        return np.concatenate(blocks + [extra[e] for e in self.obs_extras])
+                 **(self.sensors.scale if self.sensors else {})}
+        return np.concatenate(blocks + [np.asarray(extra[e], float) for e in self.obs_extras])
 
     def kwargs(self):
         """The constructor arguments that rebuild this environment: QuadEnv(**env.kwargs())."""
@@ -339,11 +297,10 @@ class QuadEnv:
         physics = np.empty(mujoco.mj_stateSize(self.model, sig))
         mujoco.mj_getState(self.model, self.data, physics, sig)
         return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
-                "truth": self._truth, "u_prev": self._u_prev,
-                "ranges_prev": self._seen_prev, "range_rate": self._rate, "flow": self._flow,
-                "flow_velocity": self._flow_v,
+                "truth": self._truth, "u_prev": self._u_prev, "ranges_prev": self._seen_prev,
                 "world": self.world and self.world.get_state(),
-                "rng": None if self.np_random is None else self.np_random.bit_generator.state}
+                "rng": None if self.np_random is None else self.np_random.bit_generator.state,
+                **(self.sensors.get_state() if self.sensors else {})}
 
     def set_state(self, state):
         """Restore what get_state returned; returns the observation of that moment."""
@@ -354,7 +311,8 @@ class QuadEnv:
         mujoco.mj_forward(self.model, self.data)
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
         self._u_prev, self._seen_prev = state["u_prev"], state["ranges_prev"]
-        self._rate, self._flow, self._flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
+        if self.sensors:
+            self.sensors.set_state(state)
         self._last_info = dict(zip(("pos", "vel", "angvel"), self._kinematics()))
         self.np_random = np.random.default_rng()
         if state["rng"] is not None:
@@ -388,9 +346,8 @@ class QuadEnv:
         self.t = 0
         self._u_prev = [0.0] * self.act_dim     # as if the last command were hover
         self._seen_prev = None                  # so the first range_delta is 0
-        self._rate = [0.0] * self.n_ranges      # and range_rate starts at rest
-        self._flow = None                       # the flow deck's first reading is its own
-        self._flow_v = [0.0, 0.0]               # and flow_velocity starts at rest
+        if self.sensors:
+            self.sensors.reset(self.n_ranges)
         obs = self._observation(self._u_prev)
         return obs, self._info(self._u_prev, collided=False, unstable=False)
 
@@ -488,35 +445,13 @@ class QuadEnv:
 
     def _extra(self, name, delta, u, imu):
         """One block of the observation after the paper's 29 (the paper has none), a list;
-        delta (n floats): each range's change since the last decision, u (4 floats): the
+        delta (n floats): each range's change since the last decision (m), u (4 floats): the
         command just sent, imu (6 floats): the accelerometer and gyro as reported."""
         if name == "prev_action":
             return u
-        if name == "flow":                             # a sensor, one decision late
-            now = self._flow_now()
-            reported, self._flow = (now if self._flow is None else self._flow), now
-            self._flow_seen = reported
-            return reported
-        if name == "flow_velocity":                    # the flow reported above, solved for v and
-            if self._flow_seen[3]:                     # low-passed like range_rate; held while blind
-                v, keep = flow_velocity(self._flow_seen, imu[3:]), self._rate_keep
-                self._flow_v = [keep * a + (1 - keep) * b for a, b in zip(self._flow_v, v)]
-            return self._flow_v
         if name == "range_delta":
-            return delta                               # m, since the last decision
-        keep, dt = self._rate_keep, self.dt            # "range_rate": m/s, low-passed, so that
-        self._rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self._rate, delta)]  # noise averages out
-        return self._rate
-
-    def _flow_now(self):
-        """The flow deck's reading of the current state (flow_reading), with its noise."""
-        qvel, rng = self._qvel.tolist(), self.np_random
-        reading = flow_reading(self._truth[:9], float(self._qpos[2]), qvel[:3], qvel[3:])
-        if reading[3]:                                 # the noisy reading stays within the deck's range
-            flow = [clip(x + FLOW_NOISE * rng.standard_normal(), -FLOW_MAX_RATE, FLOW_MAX_RATE)
-                    for x in reading[:2]]
-            reading = flow + [reading[2] * (1.0 + FLOW_HEIGHT_NOISE * rng.standard_normal()), 1.0]
-        return reading
+            return delta
+        return self.sensors.block(name, self, delta, imu)
 
     def reward_terms(self, paper, collided, vel, angvel, u, u_prev):
         """This environment's reward terms by name, from eq. (10)'s terms `paper`: eq. (7)-(9)

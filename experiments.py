@@ -27,6 +27,7 @@ import ddpg_numpy as dd
 import env as quadenv
 import evaluate
 import report
+import sensors
 import silent_bugs
 import stress
 
@@ -36,10 +37,12 @@ IMPROVED = ["--preset", "improved"]
 # policy of the run, kept until 4 more checks have not beaten it, its confirmation at the bar's
 # share of the wall starts (27 of 30)
 EARLIER_STOP = IMPROVED + ["--stop-after", "5", "--confirm-wall-share", "0.9"]
-# the robust preset with its 2000-episode cap lifted, so that its 15 minutes bind (the cheaper
-# update of a minibatch of 128 reaches 2000 episodes early)
-ROBUST_UNCAPPED = ["--preset", "robust", "--episodes", "10000"]
-ROBUST_BATCH_128 = ["--preset", "robust", "--batch-size", "128", "--episodes", "10000"]
+# the robust preset before its flow_velocity input, which the real-room ablations were measured on
+ROBUST_FLOW = ["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate,flow"]
+# ... with its 2000-episode cap lifted, so that its 15 minutes bind (the cheaper update of a
+# minibatch of 128 reaches 2000 episodes early)
+ROBUST_UNCAPPED = ROBUST_FLOW + ["--episodes", "10000"]
+ROBUST_BATCH_128 = ROBUST_FLOW + ["--batch-size", "128", "--episodes", "10000"]
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -56,7 +59,8 @@ EXPERIMENTS = {
     "earlier-stop": (EARLIER_STOP, (0, 1, 2, 3, 4),
                      "the improved preset's earlier stop rule: the best policy, kept until 4 more checks "
                      "have not beaten it, confirmed at the bar's 27 of 30 wall starts"),
-    "robust": (["--preset", "robust"], (0, 1, 2), "the improved preset in a randomised world"),
+    "robust": (["--preset", "robust"], (0, 1, 2),
+               "the improved preset in a randomised world, the flow deck and its velocity among its inputs"),
     "paper-reward": (EARLIER_STOP + ["--reward", "paper", "--collision-penalty", "5000"], (0, 1),
                      "what if the reward is eq. (10), yaw left out?"),
     "100hz": (EARLIER_STOP + ["--action-repeat", "1"], (0, 1), "why 50 Hz decisions?"),
@@ -78,11 +82,14 @@ EXPERIMENTS = {
     "paper-10m": (["--preset", "paper", "--episodes", "1000000", "--decisions", "10000000",
                    "--noise-switch", "10000", "--eval-every", "250", "--checkpoint-every", "500"], (0,),
                   "VI: does the paper's failure survive ten million decisions?"),
-    # the real room: what the flow deck, pillars in training (the robust preset has both) and
-    # Table I's minibatch buy in its 15 minutes
+    # the real room: what the flow deck, its velocity, pillars in training (the robust preset has
+    # them all) and Table I's minibatch buy in its 15 minutes
     "robust-no-flow": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                        "does the robust preset need its flow deck?"),
-    "robust-no-pillars": (["--preset", "robust", "--world", "real-room-no-pillars"], (0, 1),
+    "robust-no-flow-velocity": (ROBUST_FLOW, (0, 1, 2),
+                                "does the robust preset need the velocity its flow deck gives? (the "
+                                "robust preset as the ablations below ran)"),
+    "robust-no-pillars": (ROBUST_FLOW + ["--world", "real-room-no-pillars"], (0, 1),
                           "does the robust preset need pillars in training?"),
     "robust-batch-128": (ROBUST_BATCH_128, (0, 1),
                          "does Table I's minibatch of 128 buy the real room more in its 15 minutes?"),
@@ -90,11 +97,8 @@ EXPERIMENTS = {
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
     "robust-uncapped": (ROBUST_UNCAPPED, (0, 1),
                         "does the robust preset stop at its 2000 episodes still learning? its 15 minutes bind"),
-    "robust-velocity-0.3": (["--preset", "robust", "--velocity-weight", "0.3"], (0, 1),
+    "robust-velocity-0.3": (ROBUST_FLOW + ["--velocity-weight", "0.3"], (0, 1),
                             "does a penalty on the speed squared three times the improved reward's teach the robust preset to hold still?"),
-    "robust-flow-velocity": (["--preset", "robust", "--obs-extras",
-                              "prev_action,range_delta,range_rate,flow,flow_velocity"], (0, 1, 2),
-                             "does the flow deck's velocity, low-passed, teach the robust preset to hold still?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }
@@ -208,7 +212,7 @@ def evaluate_run(out, episodes=evaluate.EPISODES, stressed=False):
         if not os.path.isfile(path):
             continue
         agent = dd.DDPG.load(path)
-        env = quadenv.QuadEnv(**agent.env_kwargs)            # its MDP, in the paper's room
+        env = sensors.make_env(**agent.env_kwargs)           # its MDP, in the paper's room
         controllers = {"agent": (lambda seed: evaluate.agent_controller(agent), env)}
         result[which] = {sc: evaluate.evaluate(controllers, sc, episodes[sc])[0]["agent"]
                          for sc in ("test", "wall")}

@@ -27,6 +27,7 @@ import numpy as np
 import env as quadenv
 import evaluate
 import runs
+import sensors
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SHIPPED = {name: os.path.join(HERE, "pretrained", name + ".npz") for name in ("improved", "robust")}
@@ -256,6 +257,7 @@ def memory_header_text(e):
 struct quad_memory {{
     float ranges_prev[QUAD_MEMORY_RANGES];  /* the ranges reported at the last decision, m */
     float rate[QUAD_MEMORY_RANGES];         /* range_rate: each range's low-passed rate, m/s */
+    float flow_v[2];                        /* flow_velocity: the low-passed velocity, m/s */
     int started;                            /* 0 until the first decision after a reset */
 }};
 
@@ -281,6 +283,12 @@ MEMORY_BLOCKS = {   # name: (its size, what it holds, the loop's body for the bl
                    "        obs[{o} + k] = m->rate[k];"),
     "flow": ("QUAD_MEMORY_FLOW", "the flow deck's reading, a sensor: passed through from base",
              "obs[{o} + k] = base[QUAD_MEMORY_PAPER_DIM + k];"),
+    "flow_velocity": ("2", "m/s, the body's velocity over the floor that the flow and the gyro give, "
+                           "low-passed as range_rate, held while the deck is blind",
+                      "if (flow[3] != 0.0f)   /* valid: (omega_y - flow_x) h, (-omega_x - flow_y) h */\n"
+                      "            m->flow_v[k] = RATE_KEEP * m->flow_v[k] + (1.0f - RATE_KEEP)\n"
+                      "                           * ((k == 0 ? gyro[1] - flow[0] : -gyro[0] - flow[1]) * flow[2]);\n"
+                      "        obs[{o} + k] = m->flow_v[k];"),
 }
 
 
@@ -298,7 +306,9 @@ def memory_source_text(e):
              "m->ranges_prev[k] : 0.0f;" if {"range_delta", "range_rate"} & set(e.obs_extras) else "")
     command = ("a;   /* action rotor: a is the command */" if e.action_kind == "rotor" else
                "HOVER_COMMAND + AUTHORITY * fminf(fmaxf(a, -1.0f), 1.0f);   /* u in [-1, 1] */")
-    keep = c_float(math.exp(-e.dt / quadenv.RANGE_RATE_TIME))
+    flow = ("\n    const float *gyro = base + 12, *flow = base + QUAD_MEMORY_PAPER_DIM;   /* as reported */"
+            if "flow_velocity" in e.obs_extras else "")
+    keep = c_float(math.exp(-e.dt / sensors.RANGE_RATE_TIME))
     return f"""/* quad_memory.c: the memory inputs of quad_policy's observation, as env.py builds them
    (QuadEnv._observation, _extra and step), exported by export.py with quad_policy.c. */
 #include <math.h>
@@ -308,7 +318,7 @@ def memory_source_text(e):
 #define HOVER_COMMAND {c_float(quadenv.HOVER_COMMAND):<12}/* the rotor command that balances gravity (V.B) */
 #define AUTHORITY     {c_float(e.authority):<12}/* prev_action is (rotor - HOVER_COMMAND) / AUTHORITY */
 #define DT            {c_float(e.dt):<12}/* s per decision */
-#define RATE_KEEP     {keep:<12}/* range_rate's low pass: exp(-DT / {quadenv.RANGE_RATE_TIME:g} s) */
+#define RATE_KEEP     {keep:<12}/* range_rate's low pass: exp(-DT / {sensors.RANGE_RATE_TIME:g} s) */
 
 void quad_memory_reset(struct quad_memory *m)
 {{
@@ -316,6 +326,7 @@ void quad_memory_reset(struct quad_memory *m)
         m->ranges_prev[k] = 0.0f;
         m->rate[k] = 0.0f;                  /* range_rate starts at rest */
     }}
+    m->flow_v[0] = m->flow_v[1] = 0.0f;     /* and flow_velocity too */
     m->started = 0;
 }}
 
@@ -331,7 +342,7 @@ static float around_hover(float a)
 void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BASE_DIM],
                          const float prev_action[QUAD_POLICY_ACT_DIM], float obs[QUAD_POLICY_OBS_DIM])
 {{
-    const float *ranges = base + 15;       /* after R (9), acceleration (3), angular velocity (3) */{delta}
+    const float *ranges = base + 15;       /* after R (9), acceleration (3), angular velocity (3) */{flow}{delta}
 
     for (int i = 0; i < QUAD_MEMORY_PAPER_DIM; i++)
         obs[i] = base[i];
@@ -368,7 +379,7 @@ double quad_policy_bench(const float obs[QUAD_POLICY_OBS_DIM], int n)
 def load_agent(path):
     """(agent, its environment) of a checkpoint; one clear line if it is not one."""
     agent = runs.load_agent(path)
-    e = quadenv.QuadEnv(**agent.env_kwargs)
+    e = sensors.make_env(**agent.env_kwargs)
     missing = [name for name in e.obs_extras if name not in MEMORY_BLOCKS]
     if missing:
         runs.fail(f"{path}: its memory input {missing[0]} has no C version here (export.py: MEMORY_BLOCKS)")
@@ -419,7 +430,7 @@ def c_policy(library, S, A):
 # ---- measuring: sizes, time per decision, flights, and the flight controller's estimate
 def table_iii_flights(agent, controller):
     """Survived or not, the 10 Table III test flights (evaluate.TEST_SEEDS on) of a controller."""
-    e = quadenv.QuadEnv(**agent.env_kwargs)
+    e = sensors.make_env(**agent.env_kwargs)
     survived = [evaluate.run_episode(e, controller, evaluate.TEST_SEEDS + i, {"init": "test"})["survived"]
                 for i in range(TEST_FLIGHTS)]
     return {"survived": sum(survived), "of": len(survived),

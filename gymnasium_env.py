@@ -15,8 +15,8 @@ except ImportError:
 import mujoco
 import numpy as np
 
-import env as quadenv
 import runs
+import sensors
 import world as quadworld
 
 # The ids gymnasium.make builds: the paper's MDP (QuadEnv's defaults), and the environments
@@ -27,7 +27,7 @@ IDS = {
     "QuadRoomImproved-v0": {"reward": "improved", "action": "hover", "action_repeat": 2,
                             "obs_extras": ["prev_action", "range_delta"]},
     "QuadRoomRobust-v0": {"reward": "improved", "action": "hover", "action_repeat": 2,
-                          "obs_extras": ["prev_action", "range_delta", "range_rate", "flow"],
+                          "obs_extras": ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity"],
                           "hover_authority": 0.25, "world": quadworld.WORLDS["real-room"]},
 }
 RENDER_MODES = ("human", "rgb_array")
@@ -49,7 +49,7 @@ class QuadRoomEnv(gymnasium.Env):
     def __init__(self, render_mode=None, world=None, **kwargs):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}: choose from None, {', '.join(RENDER_MODES)}")
-        self.quad = quadenv.QuadEnv(**kwargs, world=quadworld.World(world) if world else None)
+        self.quad = sensors.make_env(**kwargs, world=quadworld.World(world) if world else None)
         self.render_mode = render_mode
         # the modes a check may try here; render_fps: one frame per decision
         self.metadata = {"render_modes": render_modes_here(), "render_fps": 1.0 / self.quad.dt}

@@ -13,6 +13,7 @@ import os
 import numpy as np
 
 import evaluate
+import figures
 import runs
 import stress
 
@@ -32,10 +33,11 @@ DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "D
 CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
            "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
            "robust": "the robust preset: the real room (a world that varies, pillars, other rooms), "
-                     "the flow deck"}
+                     "the flow deck and its velocity"}
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
-    "robust": "the robust preset: the real room, the flow deck",
+    "robust": "the robust preset: the real room, the flow deck and its velocity",
+    "robust-no-flow-velocity": "the robust preset without the flow deck's velocity (as the rows below ran)",
     "robust-no-flow": "the robust preset without the flow deck",
     "robust-no-pillars": "the robust preset without pillars in training",
     "robust-batch-128": "the robust preset with a minibatch of 128",
@@ -43,7 +45,6 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-uncapped": "the robust preset for its whole 15 minutes (no episode cap)",
     "robust-slow-ramp": "the robust preset for its whole 15 minutes, its world widening over 2000 episodes, not 1000",
     "robust-velocity-0.3": "the robust preset, its penalty on the speed squared 0.3 instead of 0.1",
-    "robust-flow-velocity": "the robust preset with the flow deck's velocity, low-passed, among its inputs",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_REFERENCE = "batch-256"   # the bugs' runs without a bug: the same flags (experiments.py)
@@ -137,7 +138,7 @@ def results_table(results, names=(*BASELINES, *RESULT_ROWS)):
     rows = []
     for name in [n for n in names if results_file_of(n) in results]:
         c = row_cells(results, name)
-        label = f"{name}: {evaluate.CONTROLLER_TEXT[name]}" if name in BASELINES else \
+        label = f"{name}: {figures.CONTROLLER_TEXT[name]}" if name in BASELINES else \
             f"`{name}`{' (last policy, as the paper)' if checkpoint_kept(name) == 'last' else ''}"
         rows.append([label, c["seeds"], c["survived"], c["tilt"], c["yaw"], c["return"], c["speed"],
                      c["wall"], c["minutes"]])
@@ -410,7 +411,7 @@ def save_report_figures(results, out):
     fig.suptitle("Learning curves: each seed's validations (10 Table III starts of seeds 50000-50009, "
                  "every 25 episodes), until its run ended")
     fig.tight_layout(rect=(0, 0.08, 1, 1))
-    paths = [evaluate.savefig(fig, out, "learning_curves.png")]
+    paths = [figures.savefig(fig, out, "learning_curves.png")]
     ablations = [n for n in DEPARTURES if n in trained]
     if DEPARTURE_REFERENCE in trained and ablations:
         fig, axes = plt.subplots(2, 4, figsize=(16, 7.5), squeeze=False)
@@ -427,7 +428,7 @@ def save_report_figures(results, out):
         fig.suptitle("Each departure put back as the paper had it (red) against the improved preset with "
                      "its earlier stop rule (grey): a line per seed, a dot at its kept policy")
         fig.tight_layout()
-        paths.append(evaluate.savefig(fig, out, "ablations.png"))
+        paths.append(figures.savefig(fig, out, "ablations.png"))
     bugs = [b for b in BUG_LETTERS if f"bug-{b}" in results]
     if bugs and BUG_REFERENCE in trained:
         fig, axes = plt.subplots(1, 2, figsize=(13, 5), squeeze=False)
@@ -442,7 +443,7 @@ def save_report_figures(results, out):
         fig.suptitle("Which bug gives which curves? Each bug's seeds, a line each, a dot at the kept "
                      "policy (the walkthrough, part 3)")
         fig.tight_layout()
-        paths.append(evaluate.savefig(fig, out, "bugs.png"))
+        paths.append(figures.savefig(fig, out, "bugs.png"))
     plt.close("all")
     return paths
 
@@ -473,8 +474,8 @@ def paper_paragraph(results):
             f"runs/experiments/paper/seed0/checkpoint.npz`).")
 
 
-def results_page(results, figures):
-    """RESULTS.md from results/; figures: the folder of the report's figures, relative to the page.
+def results_page(results, folder):
+    """RESULTS.md from results/; folder: the folder of the report's figures, relative to the page.
     Each section is there when its results files are."""
     has = lambda *names: all(n in results for n in names)
     sections = [
@@ -504,7 +505,7 @@ def results_page(results, figures):
             "**speed**: the mean speed. Each a mean over seeds with their range in brackets.\n"
             "- **run (min)**: each run's wall time on one core, until its stop rule or last episode, "
             "two runs at a time on the 2-core machine.\n\n"
-            f"![learning curves]({figures}/learning_curves.png)")
+            f"![learning curves]({folder}/learning_curves.png)")
     if has("paper", "baselines"):
         sections.append(
             "## The paper's failure, reproduced\n\n" + paper_paragraph(results) + "\n\n"
@@ -541,7 +542,7 @@ def results_page(results, figures):
             "depend on how fast the machine ran while it trained (the ablations trained on an evening it ran "
             "faster than for the improved preset's runs); its decisions do not.\n\n"
             "<!-- report: departures -->\n" + departures_table(results) + "\n\n"
-            f"![each departure against the improved preset]({figures}/ablations.png)")
+            f"![each departure against the improved preset]({folder}/ablations.png)")
     if has(DEPARTURE_REFERENCE, "layout-b"):
         sections.append(
             "## Layout B\n\nThe paper chose layout A (14 rays, Fig. 3a) over B (10 rays, Fig. 3b) "
@@ -564,7 +565,7 @@ def results_page(results, figures):
         sections.append(
             "## The real room\n\nThe robust preset trains in `world.py`'s real room (wind, gusts, mass, "
             "thrust, motor lag, sensor noise, latency, pillars and rooms of other sizes, drawn anew each "
-            "episode) with the flow deck among its inputs (`env.py: flow_reading`). `python experiments.py "
+            "episode) with the flow deck among its inputs (`sensors.py: flow_reading`). `python experiments.py "
             "robust` flies each seed's kept policy from the 10 Table III starts and in every world of "
             f"`stress.py` ({stress.STRESS_FLIGHTS} starts each); its bar, `stress.py: REAL_ROOM_BAR` and "
             "the nominal bar, row by row:\n\n<!-- report: real-room bar -->\n"
@@ -658,7 +659,7 @@ def write_report(results_dir, page, docs=()):
     """Write the results page and its figures (beside the results files), and refresh the
     marked blocks of docs; returns the paths written."""
     results = read_results(results_dir)
-    figures = save_report_figures(results, results_dir)
+    drawn = save_report_figures(results, results_dir)
     rel = os.path.relpath(os.path.abspath(results_dir), os.path.dirname(os.path.abspath(page)))
     with open(page, "w") as f:
         f.write(results_page(results, rel))
@@ -668,4 +669,4 @@ def write_report(results_dir, page, docs=()):
             text = f.read()
         with open(doc, "w") as f:
             f.write(fill_blocks(text, blocks))
-    return [page, *figures, *docs]
+    return [page, *drawn, *docs]

@@ -88,6 +88,7 @@ RULES = {   # setting: (test of value v given every setting a, what it must be)
     "velocity_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
     "eval_starts": (lambda v, a: v > 0, "must be > 0"),
+    "eval_world_starts": (lambda v, a: v >= 0, "must be >= 0"),
     "update_every": (lambda v, a: v > 0, "must be > 0"),
     "confirm_wall_share": (lambda v, a: 0 < v <= 1, "must be in (0, 1]"),
     "stop_after": (lambda v, a: v >= 0 and (v == 0 or a.get("eval_every", 1) > 0),
@@ -294,7 +295,7 @@ class Run:
             agent.save(os.path.join(self.out, "best.npz"), meta={"validation": v, "config": self.cfg})
         self.validations.append(v)
         best = self.best_validation()
-        world = f", {v['world_survived']}/{v['n']} in its world" if "world_survived" in v else ""
+        world = f", {v['world_survived']}/{v.get('world_n', v['n'])} in its world" if "world_survived" in v else ""
         confirmed = (f"; confirmed on {v['confirm_n']} more: {v['confirm_survived']} survived, "
                      f"{v['confirm_wall']} at the wall, {'passes' if v['confirmed'] else 'fails'}"
                      if "confirmed" in v else "")
@@ -465,13 +466,13 @@ def checkpoint_of(run):
 
 def load_agent(path):
     """The agent of a checkpoint, checked against the environment it names; one line if not."""
-    import env as quadenv   # here, not at the top: import_mujoco_or_exit runs before mujoco loads
+    import sensors   # here, not at the top: import_mujoco_or_exit runs before mujoco loads
     try:
         agent = dd.DDPG.load(path)
     except dd.CheckpointError as e:
         fail(str(e))
     try:
-        env = quadenv.QuadEnv(**agent.env_kwargs)
+        env = sensors.make_env(**agent.env_kwargs)
     except (TypeError, ValueError) as e:
         fail(f"{path}: its environment settings do not build an environment ({e})")
     if env.obs_dim != agent.obs_dim or env.act_dim != agent.act_dim:
@@ -578,7 +579,7 @@ def plot_training(out):
                 ms=4, label="validation score")
         ax.plot([v["episode"] for v in passes], [v["score"] for v in passes], "o",
                 color="tab:green", ms=4, label="passes the bar")
-        world = "\n+ flights survived in its world" if "world_survived" in validations[0] else ""
+        world = "\n+ 10 x the share of its world's flights survived" if "world_survived" in validations[0] else ""
         ax.set_title(f"validation every {cfg.get('eval_every', '?')} episodes on {validations[0]['n']} "
                      "Table III starts\nscore = flights survived + mean time (s) / 100 "
                      f"- tilt (deg) / 10 - yaw rate (deg/s) / 100{world}", fontsize=8)

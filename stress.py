@@ -21,6 +21,8 @@ if __name__ == "__main__":
     runs.import_mujoco_or_exit("stress.py")   # a bad MUJOCO_GL: one line, before any work
 import env as quadenv
 import evaluate
+import figures
+import sensors
 import world as quadworld
 
 STRESS_SEEDS = 3000    # stress flight i starts from Table III with seed 3000 + i: not the
@@ -54,13 +56,13 @@ REAL_ROOM_BAR = {**{c: 19 for c in SINGLE}, "pillars 8": 19, "room 6 x 6 m": 19,
                  "all of the above": 18}   # the real-room policy's bar: contact-free flights of 20
 PRETRAINED = os.path.dirname(evaluate.PRETRAINED)
 SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "robust.npz")}
-COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", **evaluate.COLORS}
+COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", **figures.COLORS}
 
 
 def stress_env(kwargs, condition, max_steps):
     """The environment of kwargs in the world of one condition (none for "nominal")."""
     world = STRESS[condition]
-    return quadenv.QuadEnv(**dict(kwargs, max_steps=max_steps), world=quadworld.World(world) if world else None)
+    return sensors.make_env(**dict(kwargs, max_steps=max_steps), world=quadworld.World(world) if world else None)
 
 
 def stress_test(controllers, flights, max_steps):
@@ -105,7 +107,7 @@ def save_stress_figure(cells, out, seconds, sources):
         row = [cells[c][name] for c in conditions]
         share = [100 * c["survived"] / c["flights"] for c in row]
         y = [i + (k - (len(names) - 1) / 2) * height for i in range(len(conditions))]
-        label = f"{name} ({sources[name]})" if name in sources else f"{name}: {evaluate.CONTROLLER_TEXT[name]}"
+        label = f"{name} ({sources[name]})" if name in sources else f"{name}: {figures.CONTROLLER_TEXT[name]}"
         ax.barh(y, share, height, label=label, color=COLORS.get(name))
         for yi, s, c in zip(y, share, row):      # n/N on each bar, even an empty one
             ax.text(s + 1, yi, f"{c['survived']}/{c['flights']}", va="center", fontsize=7)
@@ -121,7 +123,7 @@ def save_stress_figure(cells, out, seconds, sources):
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08 - 0.5 / len(conditions)),
               ncol=2, frameon=False, fontsize=8)
     fig.tight_layout()
-    path = evaluate.savefig(fig, out, "stress.png")
+    path = figures.savefig(fig, out, "stress.png")
     plt.close(fig)
     return path
 

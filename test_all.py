@@ -24,7 +24,9 @@ import pytest
 import ddpg_numpy as dd
 import env as quadenv
 import evaluate
+import figures
 import runs
+import sensors
 import train
 import world as quadworld
 from exercises import numerical_grad as num_grad   # centred finite differences, h = 1e-5
@@ -39,8 +41,8 @@ STILL = {"vel": [0, 0, 0], "angvel": [0, 0, 0]}
 
 
 def varied(world=None, **kwargs):
-    """QuadEnv(**kwargs) in a world.World of the given ranges (none: the paper's room)."""
-    return QuadEnv(**kwargs, world=None if world is None else quadworld.World(world))
+    """QuadEnv(**kwargs) with its sensors, in a world.World of the given ranges (none: the paper's room)."""
+    return sensors.make_env(**kwargs, world=None if world is None else quadworld.World(world))
 
 
 def still_env(pos, quat=LEVEL, world=None, **kwargs):
@@ -1002,7 +1004,7 @@ def test_fig7_draws_a_bar_per_flight_up_to_10_flights_and_a_summary_beyond():
     for n, bars in ((10, 2 * 2 * 10), (12, 0)):        # 2 panels x 2 controllers x n flights
         flights = lambda crashes: [{"seed": 1000 + i, "survived": i >= crashes, "paper_return": i,
                                     "time": 5.0 if i < crashes else 20.0} for i in range(n)]
-        fig = evaluate.draw_fig7(plt, {"agent": flights(3), "pd": flights(0)}, "test", "x.npz")
+        fig = figures.draw_fig7(plt, {"agent": flights(3), "pd": flights(0)}, "test", "x.npz")
         drawn = sum(isinstance(p, Rectangle) for ax in fig.axes for p in ax.patches)
         legend = [t.get_text() for t in fig.legends[0].get_texts()]
         plt.close(fig)
@@ -1020,7 +1022,7 @@ def test_crash_markers_name_the_surface_the_drone_touched():
                                  {"pos": pos, "vel": vel, "angvel": [0, 0, 0], "quat": LEVEL})
         touched = {e.model.geom(g).name for c in e.data.contact[:e.data.ncon]
                    for g in (c.geom1, c.geom2) if e.model.geom_bodyid[g] == 0}   # the room's side
-        assert r["crashed"] and evaluate.crash_surface(r["crash_pos"]) == surface
+        assert r["crashed"] and figures.crash_surface(r["crash_pos"]) == surface
         assert touched == {"wall_px"} if surface == "wall" else touched == {surface}
 
 
@@ -1347,7 +1349,7 @@ def test_shipped_robust_model_is_the_real_room_one_and_outflies_the_improved_in_
     assert os.path.getsize(path) < 1_000_000
     agent, improved = dd.DDPG.load(path), dd.DDPG.load(stress.SHIPPED["improved"])
     assert agent.meta["config"]["world"] == "real-room" and agent.meta["config"]["preset"] == "robust"
-    assert QuadEnv(**agent.env_kwargs).world is None               # kwargs: the paper's room
+    assert sensors.make_env(**agent.env_kwargs).world is None      # kwargs: the paper's room
     survived = {}
     for name, policy in (("robust", agent), ("improved", improved)):
         e = varied({"wind": 4.0}, **policy.env_kwargs)
@@ -1378,7 +1380,7 @@ def test_gymnasium_ids_build_the_paper_mdp_and_the_improved_and_robust_presets()
     import gymnasium_env  # noqa: F401  (it registers the ids)
     for env_id, preset, k, obs_dim in (("QuadRoom-v0", "paper", 1, 29),
                                        ("QuadRoomImproved-v0", "improved", 2, 47),
-                                       ("QuadRoomRobust-v0", "robust", 2, 65)):
+                                       ("QuadRoomRobust-v0", "robust", 2, 67)):
         e = gymnasium.make(env_id)
         trained = train.make_env(train.new_config({"preset": preset}))   # what train.py flies
         assert e.unwrapped.quad.kwargs() == trained.kwargs()
@@ -1953,7 +1955,7 @@ def test_the_real_room_bar_counts_every_row_and_the_nominal_bar():
     assert "| gusts 4 m/s RMS | 19/20 | 19/20 | 20/20 | 20/20 |" in table
     assert "| drift on the test starts: mean speed, time within 1 m of the start | - | 0.25 m/s, 75% |" in table[-3]
     row = report.real_room_table({"robust": {"seeds": seeds}}).splitlines()[2]
-    assert row.startswith("| the robust preset: the real room, the flow deck | `robust` | 3 | 1 of 3 | 19, 20, 20 | "
+    assert row.startswith("| the robust preset: the real room, the flow deck and its velocity | `robust` | 3 | 1 of 3 | 19, 20, 20 | "
                           "19, 20, 20 | 20, 17, 20 |"), row
     assert set(stress.REAL_ROOM_BAR) <= set(stress.STRESS) and set(stress.SINGLE) <= set(stress.REAL_ROOM_BAR)
 
@@ -1986,6 +1988,25 @@ def test_every_pointer_of_the_docs_names_a_file_and_a_name_that_exist():
                 assert hasattr(obj, part), f"{doc}: {module}.py has no {name}"
                 obj = getattr(obj, part)
     assert len(open(os.path.join(HERE, "README.md")).read().splitlines()) <= 250   # a front door
+
+
+def project_imports(path):
+    """The project's own modules that a file imports at its top level (not inside a function)."""
+    import ast
+    own = {f[:-3] for f in os.listdir(HERE) if f.endswith(".py")}
+    tree = ast.parse(open(os.path.join(HERE, path)).read())
+    names = [a.name for node in tree.body if isinstance(node, ast.Import) for a in node.names]
+    names += [node.module for node in tree.body if isinstance(node, ast.ImportFrom)]
+    return {n for n in names if n in own}
+
+
+def test_the_core_files_import_none_of_the_extras():
+    # the paper and its fix read on their own: env.py and ddpg_numpy.py import no project file
+    # (kernels.py only pins BLAS), and the extras of the real room see only env.py
+    assert project_imports("env.py") == set() and project_imports("ddpg_numpy.py") == set()
+    assert project_imports("world.py") == project_imports("sensors.py") == {"env"}
+    assert project_imports("evaluate.py") <= {"kernels", "runs", "env", "sensors"}   # figures in main()
+    assert project_imports("figures.py") == {"env", "evaluate"}
 
 
 # =================================================================================
@@ -2081,7 +2102,7 @@ def c_memory(library, e):
 
     class QuadMemory(ctypes.Structure):
         _fields_ = [("ranges_prev", ctypes.c_float * n), ("rate", ctypes.c_float * n),
-                    ("started", ctypes.c_int)]
+                    ("flow_v", ctypes.c_float * 2), ("started", ctypes.c_int)]
     m, lib = QuadMemory(), ctypes.CDLL(library)
     lib.quad_memory_reset.argtypes, lib.quad_memory_observe.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
 
@@ -2089,8 +2110,8 @@ def c_memory(library, e):
     start = 15 + n + sum({"prev_action": e.act_dim}.get(x, n) for x in e.obs_extras[:flow or 0])
 
     def observe(base, prev_action):                  # base: the sensors, the flow deck's reading last
-        sensors = base[:15 + n] if flow is None else np.concatenate([base[:15 + n], base[start:start + 4]])
-        base32, obs32 = np.array(sensors, np.float32), np.zeros(e.obs_dim, np.float32)
+        seen = base[:15 + n] if flow is None else np.concatenate([base[:15 + n], base[start:start + 4]])
+        base32, obs32 = np.array(seen, np.float32), np.zeros(e.obs_dim, np.float32)
         prev32 = None if prev_action is None else np.array(prev_action, np.float32)
         lib.quad_memory_observe(ctypes.addressof(m), base32.ctypes.data,
                                 None if prev32 is None else prev32.ctypes.data, obs32.ctypes.data)
@@ -2103,9 +2124,9 @@ def test_quad_policy_header_declares_only_the_sizes_and_the_function_and_names_i
     # by hand: sum over layers of n_in n_out + n_out; float 4 bytes each; int8 1 byte a weight,
     # float biases, one float scale per matrix
     improved = 47 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                       # 7,492
-    robust = 65 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                         # 8,644
+    robust = 67 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                         # 8,772
     expect = {"improved": (47, improved, 4 * improved, 47 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3),
-              "robust": (65, robust, 4 * robust, 65 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3)}
+              "robust": (67, robust, 4 * robust, 67 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3)}
     for name, (agent, e, built) in c_exports.items():
         S, parameters, float_bytes, int8_bytes = expect[name]
         header = (built["float"][0] / "quad_policy.h").read_text()
@@ -2360,53 +2381,54 @@ def test_each_silent_bug_changes_exactly_the_line_it_names(monkeypatch, tmp_path
 # =================================================================================
 def test_flow_is_velocity_over_height_plus_the_rotation_by_hand():
     level, yawed = [1, 0, 0, 0, 1, 0, 0, 0, 1], rot_from_euler(0, 0, math.pi / 2).ravel().tolist()
-    assert quadenv.flow_reading(level, 1.5, [0.6, 0, 0], [0, 0, 0]) == pytest.approx([-0.4, 0, 1.5, 1])
-    assert quadenv.flow_reading(yawed, 2.0, [0.6, 0, 0], [0, 0, 0]) == pytest.approx([0, 0.3, 2.0, 1])  # body y
-    assert quadenv.flow_reading(level, 1.0, [0, 0, 0], [0.2, -0.1, 0.5]) == pytest.approx([-0.1, -0.2, 1.0, 1])
+    assert sensors.flow_reading(level, 1.5, [0.6, 0, 0], [0, 0, 0]) == pytest.approx([-0.4, 0, 1.5, 1])
+    assert sensors.flow_reading(yawed, 2.0, [0.6, 0, 0], [0, 0, 0]) == pytest.approx([0, 0.3, 2.0, 1])  # body y
+    assert sensors.flow_reading(level, 1.0, [0, 0, 0], [0.2, -0.1, 0.5]) == pytest.approx([-0.1, -0.2, 1.0, 1])
     tilted = rot_from_euler(math.radians(30), 0, 0).ravel().tolist()       # the axis slants: h = z / cos
-    assert quadenv.flow_reading(tilted, 1.0, [0, 0, 0], [0, 0, 0])[2] == pytest.approx(1 / math.cos(math.radians(30)))
+    assert sensors.flow_reading(tilted, 1.0, [0, 0, 0], [0, 0, 0])[2] == pytest.approx(1 / math.cos(math.radians(30)))
 
 
 def test_pd_flow_reads_back_the_body_velocity_the_flow_deck_saw():
     yawed = rot_from_euler(0, 0, math.pi / 2).ravel().tolist()   # world +x is body -y
     angvel = [0.2, -0.1, 0.0]
-    reading = quadenv.flow_reading(yawed, 2.0, [0.6, 0.0, 0.0], angvel)
+    reading = sensors.flow_reading(yawed, 2.0, [0.6, 0.0, 0.0], angvel)
     obs = np.array(yawed + [0.0] * 3 + angvel + [3.0] * 14 + reading)
     memory = {}
     assert evaluate.flow_velocity(obs, memory) == pytest.approx((0.0, -0.6))     # body frame, m/s
-    blind = np.concatenate([obs[:-4], quadenv.FLOW_INVALID])
+    blind = np.concatenate([obs[:-4], sensors.FLOW_INVALID])
     assert evaluate.flow_velocity(blind, memory) == pytest.approx((0.0, -0.6))   # the last valid one
     assert evaluate.flow_velocity(blind, {}) == (0.0, 0.0)
-    e = QuadEnv(**evaluate.BASELINE_ENV["pd-flow"])
+    e = sensors.make_env(**evaluate.BASELINE_ENV["pd-flow"])
     assert e.obs_dim == 33 and evaluate.baseline_factory("pd-flow")(0)(e.reset(seed=0)[0]).shape == (4,)
 
 
 def test_flow_velocity_solves_the_flow_reading_for_the_velocity_by_hand():
     yawed = rot_from_euler(0, 0, math.pi / 2).ravel().tolist()       # world +x is body -y
     gyro = [0.2, -0.1, 0.0]
-    reading = quadenv.flow_reading(yawed, 2.0, [0.6, 0.0, 0.0], gyro)
-    assert quadenv.flow_velocity(reading, gyro) == pytest.approx([0.0, -0.6])   # m/s, body frame
+    reading = sensors.flow_reading(yawed, 2.0, [0.6, 0.0, 0.0], gyro)
+    assert sensors.flow_velocity(reading, gyro) == pytest.approx([0.0, -0.6])   # m/s, body frame
 
 
 def test_the_flow_velocity_block_is_the_flow_block_solved_for_v_low_passed_and_held_while_blind():
     with pytest.raises(ValueError, match="give flow before it"):
-        QuadEnv(obs_extras=["flow_velocity", "flow"])
-    e = QuadEnv(obs_extras=["flow", "flow_velocity"])
+        sensors.make_env(obs_extras=["flow_velocity", "flow"])
+    e = sensors.make_env(obs_extras=["flow", "flow_velocity"])
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0.0, 0.0], "angvel": [0, 0, 0]})
-    keep, before = math.exp(-e.dt / quadenv.RANGE_RATE_TIME), [0.0, 0.0]
+    keep, before = math.exp(-e.dt / sensors.RANGE_RATE_TIME), [0.0, 0.0]
     for _ in range(5):                                   # block = keep block' + (1 - keep) v(flow block)
         flow, gyro = list(obs[-6:-2]), list(obs[12:15])
         assert flow[3] == 1.0 and e.obs_dim == 35
-        want = [keep * b + (1 - keep) * v for b, v in zip(before, quadenv.flow_velocity(flow, gyro))]
+        want = [keep * b + (1 - keep) * v for b, v in zip(before, sensors.flow_velocity(flow, gyro))]
         assert list(obs[-2:]) == pytest.approx(want, abs=1e-12)
         before, obs = want, e.step(np.full(4, 0.34))[0]
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 5.0], **STILL})   # beyond the ranger's 4 m
     assert obs[-3] == 0.0 and list(obs[-2:]) == [0.0, 0.0]            # nothing seen: held at rest
 
 
-def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys):
+def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys, monkeypatch):
     import export
-    e = QuadEnv(obs_extras=["flow", "flow_velocity"])
+    monkeypatch.delitem(export.MEMORY_BLOCKS, "flow_velocity")     # as if it had no C version
+    e = sensors.make_env(obs_extras=["flow", "flow_velocity"])
     agent = DDPG(e.obs_dim, e.act_dim, hidden=[4])
     agent.env_kwargs = e.kwargs()
     agent.save(str(tmp_path / "fv.npz"))
@@ -2432,7 +2454,7 @@ def test_velocity_weight_scales_the_improved_rewards_velocity_penalty_only():
                                            (1.0, [0, 0, 0], 70)])
 def test_flow_is_invalid_below_80_mm_above_4_m_past_its_rate_or_tilted_away_from_the_floor(z, vel, euler):
     R = rot_from_euler(math.radians(euler), 0, 0).ravel().tolist()
-    assert quadenv.flow_reading(R, z, vel, [0, 0, 0]) == quadenv.FLOW_INVALID
+    assert sensors.flow_reading(R, z, vel, [0, 0, 0]) == sensors.FLOW_INVALID
 
 
 def test_the_flow_block_of_the_observation_is_one_decision_late_and_noisy():
@@ -2442,7 +2464,7 @@ def test_the_flow_block_of_the_observation_is_one_decision_late_and_noisy():
     assert np.allclose(readings[0], obs[29:]) and obs[31] == pytest.approx(1.5, rel=0.05)   # late: the start's
     flow = np.array(readings[1:50])
     assert np.all(flow[:, 3] == 1) and abs(flow[:, 0].mean() + 0.6 / 1.5) < 0.1    # -v / h, about
-    assert flow[:, 0].std() == pytest.approx(quadenv.FLOW_NOISE, rel=0.35)
+    assert flow[:, 0].std() == pytest.approx(sensors.FLOW_NOISE, rel=0.35)
     assert e.observation_space.shape == (33,) and np.all(np.array(readings) <= e.observation_space.high[29:])
 
 

@@ -23,6 +23,7 @@ if __name__ == "__main__":
     runs.import_mujoco_or_exit("train.py")      # a bad MUJOCO_GL: one line, before any work
 import env as quadenv
 import evaluate
+import sensors                # the robust preset's extra inputs
 import world as quadworld     # the robust preset's world that varies
 
 # ---- every setting of a run: name: (paper, improved, help). The paper column is the
@@ -43,7 +44,7 @@ SETTINGS = {
     "velocity_weight": (quadenv.IMPROVED_WEIGHTS["linear_velocity"],) * 2
                        + ("reward improved: the weight of its |v|^2 penalty per decision (V.C)",),
     "obs_extras": ("", "prev_action,range_delta",
-                   f"memory after the 29 inputs, from {','.join(quadenv.OBS_EXTRAS)}"),
+                   f"memory after the 29 inputs, from {','.join(quadenv.OBS_EXTRAS + sensors.NAMES)}"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
                                     "nominal (the paper's) or one that varies"),
     # the agent, Table I, Fig. 4, 5
@@ -67,6 +68,8 @@ SETTINGS = {
     "update_every": (1, 2, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
     "eval_starts": (10, 10, "Table III starts of each validation (seeds 50000 on)"),
+    "eval_world_starts": (0, 0, "starts of each validation in a world that varies, the same seeds on "
+                                "(0: as many as --eval-starts)"),
     "confirm_starts": (0, 30, "a policy that passes its validation and would be kept flies this many "
                               "more Table III starts and wall starts (seeds 60000 on), and is kept as "
                               "passing only if it passes them too (0: no confirmation)"),
@@ -93,7 +96,8 @@ IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
 ROBUST = dict(IMPROVED, world="real-room",   # wind, gusts, mass, thrust, lag, noise, latency, pillars, rooms
               world_ramp=1000,             # nominal at first, the full ranges from episode 1000
               hover_authority=0.25,        # a 25 % heavier drone with weak rotors hovers at 0.47
-              obs_extras="prev_action,range_delta,range_rate,flow",   # a smoothed range rate; the flow deck
+              obs_extras="prev_action,range_delta,range_rate,flow,flow_velocity",   # a smoothed range
+                                           # rate; the flow deck, and the velocity it gives
               actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
               batch_size=256,              # twice the rows per update (robust-batch-128: 128)
               confirm_wall_share=evaluate.WALL_SHARE,   # the bar's 27 of 30, as its experiments ran
@@ -162,12 +166,14 @@ def validate(agent, cfg, best=None):
     a score (survival first, then a level attitude and a small yaw rate), and whether it
     passes the bar. A policy that passes and would rank above `best`, the kept one, is
     confirmed on more starts before it counts as passing. A run in a world that varies flies
-    the same starts in that world too, and those survivals add to the score."""
+    its starts in that world too (eval_world_starts), and their share survived, times 10,
+    adds to the score."""
     v = validation_numbers(validation_flights(agent, make_env(cfg, world="nominal"), cfg["eval_starts"]))
     if cfg["world"] != "nominal":
-        flights = validation_flights(agent, make_env(cfg), cfg["eval_starts"])
-        v["world_survived"] = sum(r["survived"] for r in flights)
-        v["score"] += v["world_survived"]
+        n = cfg["eval_world_starts"] or cfg["eval_starts"]
+        flights = validation_flights(agent, make_env(cfg), n)
+        v["world_survived"], v["world_n"] = sum(r["survived"] for r in flights), n
+        v["score"] += 10 * v["world_survived"] / n
     if v["passes"] and cfg["confirm_starts"] and (best is None or runs.rank(v) > runs.rank(best)):
         v.update(confirmation(agent, cfg))
     return v
@@ -220,12 +226,12 @@ def stop_when_it_flies(validations, patience):
 def make_env(cfg, world=None):
     """The training environment a config describes (in the named world if given)."""
     ranges = quadworld.WORLDS[cfg["world"] if world is None else world]
-    return quadenv.QuadEnv(reward=cfg["reward"], layout=cfg["layout"], max_steps=cfg["max_steps"],
-                           collision_penalty=cfg["collision_penalty"],
-                           action_repeat=cfg["action_repeat"], action=cfg["action"],
-                           obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
-                           hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
-                           world=quadworld.World(ranges) if ranges else None)
+    return sensors.make_env(reward=cfg["reward"], layout=cfg["layout"], max_steps=cfg["max_steps"],
+                            collision_penalty=cfg["collision_penalty"],
+                            action_repeat=cfg["action_repeat"], action=cfg["action"],
+                            obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
+                            hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
+                            world=quadworld.World(ranges) if ranges else None)
 
 
 def make_agent(cfg, env):
@@ -273,10 +279,10 @@ def new_config(given):
     if cfg["noise_switch"] is None:
         cfg["noise_switch"] = cfg["episodes"] // 2    # the paper: 10,000 of 20,000
     runs.check(cfg)
-    bad = [e for e in cfg["obs_extras"].split(",") if e and e not in quadenv.OBS_EXTRAS]
+    bad = [e for e in cfg["obs_extras"].split(",") if e and e not in quadenv.OBS_EXTRAS + sensors.NAMES]
     if bad:
         runs.fail(f"argument --obs-extras: unknown {bad[0]!r} "
-                  f"(choose from {', '.join(quadenv.OBS_EXTRAS)})")
+                  f"(choose from {', '.join(quadenv.OBS_EXTRAS + sensors.NAMES)})")
     return cfg
 
 

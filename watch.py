@@ -27,6 +27,8 @@ import mujoco
 
 import env as quadenv
 import evaluate
+import figures
+import sensors
 
 # the viewer's camera tracks the drone from 5 m away and 30 deg above: the floor and walls behind it
 VIEWER_CAMERA = {"distance": 5.0, "elevation": -30.0, "azimuth": 135.0}   # m, deg, deg
@@ -86,7 +88,7 @@ def save_coverage_figure(out):
                  f"{quadenv.ROOM_HALF_WIDTH:g} m, the drone {quadenv.ROOM_HALF_WIDTH - x:.1f} m and "
                  f"{quadenv.ROOM_HALF_WIDTH - y:.1f} m from them (up and down rays not shown)", fontsize=11)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
-    path = evaluate.savefig(fig, out, "coverage.png")
+    path = figures.savefig(fig, out, "coverage.png")
     plt.close(fig)
     return path
 
@@ -144,7 +146,7 @@ def play_in_viewer(make, env, scenario, name):
                 while not done and env.t * env.dt <= time.perf_counter() - start:
                     obs, _, terminated, truncated, _ = env.step(controller(obs))
                     done = terminated or truncated
-                caption = f"{name}, {evaluate.SCENARIO_TITLES[scenario]}\nseed {seed}, t = {env.t * env.dt:.1f} s"
+                caption = f"{name}, {figures.SCENARIO_TITLES[scenario]}\nseed {seed}, t = {env.t * env.dt:.1f} s"
                 view.set_texts((None, None, caption + (", crashed" if terminated else ""), None))
                 view.sync()
                 time.sleep(max(0.0, start + env.t * env.dt - time.perf_counter()))
@@ -159,8 +161,8 @@ def controller_and_env(args):
         path, _ = runs.find_checkpoint(args.checkpoint, args.run, evaluate.PRETRAINED)
         agent = runs.load_agent(path)
         print(f"agent: {path}")
-        return (lambda seed: evaluate.agent_controller(agent)), quadenv.QuadEnv(**agent.env_kwargs), "agent"
-    return (evaluate.baseline_factory(args.controller), quadenv.QuadEnv(**evaluate.BASELINE_ENV[args.controller]),
+        return (lambda seed: evaluate.agent_controller(agent)), sensors.make_env(**agent.env_kwargs), "agent"
+    return (evaluate.baseline_factory(args.controller), sensors.make_env(**evaluate.BASELINE_ENV[args.controller]),
             args.controller)
 
 

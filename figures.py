@@ -1,0 +1,217 @@
+"""The figures of evaluate.py's flights (IV.C, V.B): Fig. 7 and Fig. 8 analogues, the rotor
+commands over a flight, and the paths in the room. python evaluate.py draws them; each names
+its scenario, its controllers and the checkpoint the agent flew.
+"""
+import os
+
+import numpy as np
+
+import env as quadenv
+import evaluate
+
+SCENARIO_TITLES = {"test": "Table III test starts",
+                   "wall": "wall scenario (1.5 m from a wall, flying at it at 1 m/s)"}
+FIRST_FLIGHT = {"test": "first test case", "wall": "first flight"}
+CONTROLLER_TEXT = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "hand-tuned cascade PD",
+                   "pd-flow": "the PD, its velocity from the flow deck"}
+COLORS = {"agent": "tab:blue", "random": "tab:orange", "pd": "tab:green", "pd-flow": "tab:olive"}
+CRASH_MARKERS = {"floor": "v", "wall": "s", "ceiling": "^"}   # the surface a crash hit
+PER_FLIGHT_BARS = 10           # Fig. 7: one bar per flight up to this many flights, else a summary
+BAR = evaluate.BAR             # the nominal bar's limits, drawn on Fig. 8
+BAR_LINES = {"roll": BAR["roll_deg"], "pitch": BAR["pitch_deg"], "yaw rate": BAR["yaw_rate_dps"]}
+BAR_UNITS = {"roll": "deg", "pitch": "deg", "yaw rate": "deg/s"}
+
+
+def crash_surface(pos):
+    """The surface a crash at pos (3,) hit: the nearest of floor, ceiling and the walls."""
+    x, y, z = pos
+    gaps = {"floor": z, "ceiling": quadenv.ROOM_HEIGHT - z,
+            "wall": quadenv.ROOM_HALF_WIDTH - max(abs(x), abs(y))}
+    return min(gaps, key=gaps.get)
+
+
+def controllers_line(names, source):
+    """What each controller is, for titles; source: the agent's checkpoint."""
+    text = lambda n: (source or "the trained policy") if n == "agent" else CONTROLLER_TEXT[n]
+    return "; ".join(f"{name}: {text(name)}" for name in names)
+
+
+def survived_label(name, results):
+    return f"{name}: {sum(r['survived'] for r in results)}/{len(results)} survived"
+
+
+def draw_fig7(plt, all_results, scenario, source):
+    """Fig. 7 analogue: time flown and eq. (10) return of every flight of every controller,
+    a bar per flight up to PER_FLIGHT_BARS flights, a box and its points beyond."""
+    names = list(all_results)
+    n = len(all_results[names[0]])
+    flights = [r for res in all_results.values() for r in res]
+    cap = max((r["time"] for r in flights if r["survived"]), default=None)   # 20 s
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), layout="constrained")
+    for ax, (key, label) in zip(axes, (("time", "time flown (s)"), ("paper_return", "eq. (10) return"))):
+        for j, name in enumerate(names):
+            res = all_results[name]
+            v = np.array([r[key] for r in res])
+            legend = survived_label(name, res) if ax is axes[0] else None
+            if n <= PER_FLIGHT_BARS:
+                width = 0.8 / len(names)
+                ax.bar(np.arange(n) + (j - (len(names) - 1) / 2) * width, v, width,
+                       color=COLORS[name], label=legend)
+            else:
+                alive = np.array([r["survived"] for r in res])
+                x = j + np.random.default_rng(0).uniform(-0.18, 0.18, n)   # the same every time
+                ax.boxplot([v], positions=[j], widths=0.5, showfliers=False, medianprops={"color": "k"})
+                ax.scatter(x[alive], v[alive], s=14, color=COLORS[name], alpha=0.7, label=legend)
+                ax.scatter(x[~alive], v[~alive], s=22, color=COLORS[name], marker="x")
+        if n <= PER_FLIGHT_BARS:
+            ax.set(xticks=np.arange(n), xlabel=f"flight i (seed {all_results[names[0]][0]['seed']} + i)")
+        else:
+            ax.set(xticks=range(len(names)), xticklabels=names, xlim=(-0.6, len(names) - 0.4))
+        ax.set_ylabel(label)
+    if n > PER_FLIGHT_BARS:
+        axes[0].scatter([], [], color="gray", marker="x", label="x: a flight that crashed")
+    if cap is not None:
+        axes[0].axhline(cap, color="k", ls=":", lw=1, label=f"episode cap, {cap:g} s", zorder=0)
+    axes[0].set_ylim(0, 1.05 * (cap or max(r["time"] for r in flights)))
+    axes[0].set_title("time flown (a crash ends a flight)")
+    axes[1].set_title("eq. (10) return (-5000 for a crash)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    order = sorted(range(len(labels)), key=lambda i: not labels[i].endswith("survived"))
+    fig.legend([handles[i] for i in order], [labels[i] for i in order],
+               loc="outside lower center", ncol=len(labels), frameon=False)
+    fig.suptitle(f"Fig. 7 analogue, {SCENARIO_TITLES[scenario]}: {n} flights per controller\n"
+                 f"{controllers_line(names, source)}", fontsize=11)
+    return fig
+
+
+def draw_fig8(plt, all_results, scenario, source, step_s):
+    """Fig. 8 analogue over the first flight: roll, pitch, yaw (from its start), yaw rate and
+    eq. (10) per physics step of step_s s. The angle panels are scaled to the agent (the first
+    controller): a curve that leaves the scale is marked where it leaves."""
+    names = list(all_results)
+    fig, axes = plt.subplots(5, 1, figsize=(10, 11), sharex=True, layout="constrained")
+    traces = {}
+    for name in names:
+        first = all_results[name][0]
+        tr, dt = first["trace"], first["time"] / len(first["trace"]["roll"])   # s per decision
+        yaw = np.unwrap(tr["yaw"])
+        traces[name] = (np.arange(1, len(tr["roll"]) + 1) * dt, [np.degrees(a) for a in (
+            tr["roll"], tr["pitch"], yaw - yaw[0], tr["yaw_rate"])], first, dt)
+    scale = [1.2 * max(np.abs(y).max(), BAR_LINES.get(k, 5.0)) for y, k in
+             zip(traces[names[0]][1], ("roll", "pitch", "yaw", "yaw rate"))]
+    for name, (t, angles, first, dt) in traces.items():
+        label = f"{name}: " + (f"crashed at {first['time']:.2f} s" if first["crashed"] else "survived")
+        for ax, y, lim in zip(axes, angles, scale):
+            ax.plot(t, y, color=COLORS[name], label=label if ax is axes[0] else None)
+            out = np.flatnonzero(np.abs(y) > lim)
+            if out.size:                                     # where it leaves the scale
+                i = out[0]
+                ax.plot(t[i], np.sign(y[i]) * lim, "^" if y[i] > 0 else "v", color=COLORS[name],
+                        ms=9, mec="k", clip_on=False)
+            ax.set_ylim(-lim, lim)
+        per_step = first["trace"]["reward"] / round(dt / step_s)   # eq. (10) per 0.01 s step
+        if first["crashed"]:                                 # the -5000 of eq. (9): a marker
+            per_step[-1] += quadenv.COLLISION_PENALTY / round(dt / step_s)
+            axes[4].plot(t[-1], per_step[-1], "X", color=COLORS[name], ms=10, mec="k")
+        axes[4].plot(t, per_step, color=COLORS[name])
+    for ax, key in zip(axes, ("roll", "pitch", None, "yaw rate")):
+        if key:
+            for sign in (-1, 1):
+                ax.axhline(sign * BAR_LINES[key], color="k", ls="--", lw=0.8,
+                           label=f"the bar: mean |{key}| under {BAR_LINES[key]:g} {BAR_UNITS[key]}"
+                           if sign > 0 else None)
+            ax.legend(*[h[-1:] for h in ax.get_legend_handles_labels()], loc="upper right", fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    handles, labels = handles[:len(names)], labels[:len(names)]
+    handles += axes[0].plot([], [], "^", color="gray", mec="k", ms=9)
+    labels.append("leaves the scale here")
+    handles += axes[4].plot([], [], "X", color="gray", mec="k", ms=10)
+    labels.append("crash: eq. (9) adds -5000 there (off the scale)")
+    for ax, label in zip(axes, ("roll (deg)", "pitch (deg)", "yaw from its start (deg)",
+                                "yaw rate (deg/s, body z)", f"eq. (10) per {step_s:g} s step")):
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[4].set_xlabel("time (s)")
+    axes[4].set_title("eq. (10) = (7) level + (8) ranges: up to +14 in the open, -14 per ray "
+                      "within 1 m of a surface", fontsize=9)
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, frameon=False)
+    fig.suptitle(f"Fig. 8 analogue, {SCENARIO_TITLES[scenario]}: {FIRST_FLIGHT[scenario]} "
+                 f"(seed {all_results[names[0]][0]['seed']}), scaled to {names[0]}\n"
+                 f"{controllers_line(names, source)}", fontsize=11)
+    return fig
+
+
+def draw_rotors(plt, all_results, scenario, source):
+    """The four rotor commands of each controller over the first flight, with hover marked."""
+    names = list(all_results)
+    fig, axes = plt.subplots(len(names), 1, figsize=(11, 1.2 + 2.3 * len(names)), squeeze=False,
+                             sharex=True, layout="constrained")
+    for ax, name in zip(axes[:, 0], names):
+        first = all_results[name][0]
+        rotors = first["trace"]["rotors"]
+        t = np.arange(len(rotors)) * first["time"] / len(rotors)
+        for i in range(4):
+            ax.plot(t, rotors[:, i], lw=0.8, label=f"rotor {i + 1}")
+        ax.axhline(quadenv.HOVER_COMMAND, color="k", ls="--", lw=1,
+                   label=f"hover, {quadenv.HOVER_COMMAND} on all four")
+        ax.set(ylabel="command (0 to 1)", ylim=(-0.05, 1.05))
+        ax.set_title(controllers_line([name], source), fontsize=10)
+    axes[0, 0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(f"Rotor commands, {SCENARIO_TITLES[scenario]}: {FIRST_FLIGHT[scenario]} "
+                 f"(seed {all_results[names[0]][0]['seed']})", fontsize=11)
+    return fig
+
+
+def draw_paths(plt, all_results, scenario, source):
+    """3D paths of every flight in the room: starts, and crashes by the surface they hit."""
+    names = list(all_results)
+    fig = plt.figure(figsize=(5.2 * len(names), 5.6))
+    for j, name in enumerate(names):
+        res = all_results[name]
+        ax = fig.add_subplot(1, len(names), j + 1, projection="3d")
+        for r in res:
+            ax.plot(*r["path"].T, lw=0.8, alpha=0.8)
+        ax.scatter(*np.array([r["path"][0] for r in res]).T, color="k", marker="o", s=12, label="start")
+        for surface, marker in CRASH_MARKERS.items():
+            hits = [r["crash_pos"] for r in res if r["crash_pos"] is not None
+                    and crash_surface(r["crash_pos"]) == surface]
+            if hits:
+                ax.scatter(*np.array(hits).T, color="red", marker=marker, s=40,
+                           label=f"crash into the {surface} ({len(hits)})")
+                for x, y, z in hits:          # a drop line to the floor shows where it was
+                    ax.plot([x, x], [y, y], [0, z], color="red", ls=":", lw=0.8)
+        ax.set(xlim=(-4.5, 4.5), ylim=(-4.5, 4.5), zlim=(0, 6), xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
+        ax.set_box_aspect((9, 9, 6), zoom=0.85)
+        ax.set_title(survived_label(name, res), fontsize=10)
+        ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"Paths in the 9 m x 9 m x 6 m room, {SCENARIO_TITLES[scenario]}\n"
+                 f"{controllers_line(names, source)}", fontsize=11)
+    fig.subplots_adjust(left=0.02, right=0.98, top=0.86, bottom=0.02, wspace=0.05)
+    return fig
+
+
+def save_figures(all_results, out, scenario, show=False, source=None):
+    """fig7_*, fig8_*, rotors_* and trajectories_*.png of the flights in all_results;
+    source names the agent's checkpoint in the titles."""
+    import matplotlib
+    if not show:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    step_s = quadenv.compile_model("a").opt.timestep          # one physics step, 0.01 s
+    drawn = {"fig7": draw_fig7(plt, all_results, scenario, source),
+               "fig8": draw_fig8(plt, all_results, scenario, source, step_s),
+               "rotors": draw_rotors(plt, all_results, scenario, source),
+               "trajectories": draw_paths(plt, all_results, scenario, source)}
+    paths = [savefig(fig, out, f"{name}_{scenario}.png") for name, fig in drawn.items()]
+    if show:
+        plt.show()
+    plt.close("all")
+    return paths
+
+
+def savefig(fig, out, name):
+    """Write fig as out/name at 100 dpi; returns the path."""
+    path = os.path.join(out, name)
+    fig.savefig(path, dpi=100)
+    return path

@@ -1,0 +1,118 @@
+"""The real room's extra inputs, past the improved preset's memory: the optical-flow deck, the
+velocity over the floor it gives, and each rangefinder's smoothed rate (obs_extras "flow",
+"flow_velocity", "range_rate"; the robust preset has all three).
+
+QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
+observation and when it saves or restores an episode, and nowhere else; env.py never imports
+this file. make_env(**kwargs) builds QuadEnv(**kwargs) with the Sensors its obs_extras need,
+so make_env(**env.kwargs()) rebuilds any environment's inputs.
+"""
+import math
+
+import env as quadenv
+
+NAMES = ("range_rate", "flow", "flow_velocity")
+RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
+
+# The optical-flow deck ("flow"): a downward camera and a time-of-flight ranger under the drone,
+# as Bitcraze's Flow deck v2 carries them (PixArt PMW3901, ST VL53L1x). It reports the flow of
+# the floor seen through the camera, in rad/s, the height along its axis, and whether the
+# reading is valid; one decision late.
+FLOW_MAX_RATE = 7.4               # rad/s, PMW3901 datasheet: the fastest flow it tracks
+FLOW_MIN_HEIGHT = 0.08            # m, PMW3901: its lens focuses from 80 mm
+FLOW_MAX_HEIGHT = 4.0             # m, VL53L1x in its long-distance mode
+FLOW_HALF_FOV = math.radians(21)  # PMW3901's 42 deg field of view: the floor fills it while the
+                                  # drone tilts less than 90 - 21 deg
+FLOW_NOISE = 0.2                  # rad/s per reading: an assumption, about a fifth of a pixel per 20 ms
+FLOW_HEIGHT_NOISE = 0.01          # fraction of the height, as the rangefinders (an assumption)
+FLOW_INVALID = [0.0, 0.0, 0.0, 0.0]   # what the deck reports when it cannot see the floor
+FLOW_VELOCITY_LIMIT = (quadenv.GYRO_RANGE + FLOW_MAX_RATE) * FLOW_MAX_HEIGHT * 1.1   # m/s, its bound
+
+
+def flow_reading(R, z, vel, angvel):
+    """What the flow deck measures, without noise: [flow_x, flow_y (rad/s), height (m), 1], or
+    FLOW_INVALID. R: 9 floats row-major, z: height of the body (m), vel: world velocity (3),
+    angvel: body rates (3). A floor point straight below moves across the camera at
+    (omega_y - v_x / h, -omega_x - v_y / h), v the velocity in the body frame and h the
+    distance along the camera's axis: no privileged velocity, only velocity over height."""
+    cos_tilt = R[8]                                            # the camera looks along body -z
+    if cos_tilt <= math.sin(FLOW_HALF_FOV):                    # tilted too far to see only floor
+        return FLOW_INVALID
+    h = z / cos_tilt
+    vx = R[0] * vel[0] + R[3] * vel[1] + R[6] * vel[2]         # (R^T v)_x: body frame
+    vy = R[1] * vel[0] + R[4] * vel[1] + R[7] * vel[2]
+    flow_x, flow_y = angvel[1] - vx / h, -angvel[0] - vy / h
+    if not FLOW_MIN_HEIGHT <= h <= FLOW_MAX_HEIGHT or max(abs(flow_x), abs(flow_y)) > FLOW_MAX_RATE:
+        return FLOW_INVALID
+    return [flow_x, flow_y, h, 1.0]
+
+
+def flow_velocity(reading, gyro):
+    """The body-frame velocity over the floor [vx, vy] m/s that a flow reading says: flow_reading
+    solved for v with the gyro's rates; [0, 0] while the deck cannot see the floor."""
+    flow_x, flow_y, h, valid = reading
+    return [(gyro[1] - flow_x) * h, (-gyro[0] - flow_y) * h] if valid else [0.0, 0.0]
+
+
+class Sensors:
+    """The blocks of NAMES that obs_extras asks for, and their state within an episode."""
+
+    def __init__(self, obs_extras):
+        extras = list(obs_extras)
+        if "flow_velocity" in extras and "flow" not in extras[:extras.index("flow_velocity")]:
+            raise ValueError("obs_extras flow_velocity reads the flow deck: give flow before it")
+        self.names = tuple(e for e in extras if e in NAMES)
+
+    def attach(self, env):
+        """Sizes, bounds and scales of the blocks for env (its ranges and decision time)."""
+        n, self.keep, self.dt = env.n_ranges, math.exp(-env.dt / RANGE_RATE_TIME), env.dt
+        self.body = env.model.body("quad").id
+        self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2}
+        self.bounds = {"range_rate": ([-quadenv.RANGE_CUTOFF / env.dt] * n, [quadenv.RANGE_CUTOFF / env.dt] * n),
+                       "flow": ([-FLOW_MAX_RATE] * 2 + [0.0, 0.0], [FLOW_MAX_RATE] * 2 + [FLOW_MAX_HEIGHT * 1.1, 1.0]),
+                       "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2)}
+        self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0], "flow_velocity": [1.0, 1.0]}
+        self.reset(n)
+
+    def reset(self, n):
+        self.rate = [0.0] * n          # range_rate starts at rest
+        self.flow = None               # the flow deck's first reading is its own
+        self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
+
+    def block(self, name, env, delta, imu):
+        """One block of the observation, a list; delta (n floats): each range's change since the
+        last decision, imu (6 floats): the accelerometer and gyro as reported."""
+        if name == "flow":                             # a sensor, one decision late
+            now = self.flow_now(env)
+            self.seen, self.flow = (now if self.flow is None else self.flow), now
+            return self.seen
+        if name == "flow_velocity":                    # the flow reported above, solved for v and
+            if self.seen[3]:                           # low-passed like range_rate; held while blind
+                v, keep = flow_velocity(self.seen, imu[3:]), self.keep
+                self.flow_v = [keep * a + (1 - keep) * b for a, b in zip(self.flow_v, v)]
+            return self.flow_v
+        keep, dt = self.keep, self.dt                  # "range_rate": m/s, low-passed, so that
+        self.rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self.rate, delta)]  # noise averages out
+        return self.rate
+
+    def flow_now(self, env):
+        """The flow deck's reading of env's current state (flow_reading), with its noise."""
+        qvel, rng = env.data.qvel.tolist(), env.np_random
+        reading = flow_reading(env.data.xmat[self.body].tolist(), float(env.data.qpos[2]), qvel[:3], qvel[3:])
+        if reading[3]:                                 # the noisy reading stays within the deck's range
+            flow = [quadenv.clip(x + FLOW_NOISE * rng.standard_normal(), -FLOW_MAX_RATE, FLOW_MAX_RATE)
+                    for x in reading[:2]]
+            reading = flow + [reading[2] * (1.0 + FLOW_HEIGHT_NOISE * rng.standard_normal()), 1.0]
+        return reading
+
+    def get_state(self):
+        return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v}
+
+    def set_state(self, state):
+        self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
+
+
+def make_env(**kwargs):
+    """QuadEnv(**kwargs), with the Sensors its obs_extras need (none: the paper's inputs)."""
+    extras = kwargs.get("obs_extras", ())
+    return quadenv.QuadEnv(**kwargs, sensors=Sensors(extras) if set(extras) & set(NAMES) else None)
