@@ -61,10 +61,10 @@ def physics_us(number=2000):
 
 
 def env_physics_us(e, raw=False):
-    """Microseconds per decision of env.step's physics alone (QuadEnv._advance: mj_step2,
-    mj_step1 and the accelerometer's stage, action_repeat times), or with raw=True of as many
-    bare mj_step, in the states the environment visits under uniform random actions from its
-    own starts, resets included."""
+    """Microseconds per decision of env.step's physics alone (QuadEnv._advance: mj_step2 and
+    mj_step1 action_repeat times, the accelerometer's stage after the last), or with raw=True
+    of as many bare mj_step, in the states the environment visits under uniform random actions
+    from its own starts, resets included."""
     rng = np.random.default_rng(0)
     e.reset(seed=0)
     m, d, total, n = e.model, e.data, 0.0, 3000
@@ -72,11 +72,16 @@ def env_physics_us(e, raw=False):
     def bare_step():
         mujoco.mj_step(m, d)
         return True                     # _advance's "still finite"; the reset below catches a crash
-    advance = bare_step if raw else e._advance
+
+    def own_step():
+        ok = all(e._advance() for _ in range(e.action_repeat))
+        mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)   # step()'s accelerometer stage
+        return ok
+    advance = (lambda: all(bare_step() for _ in range(e.action_repeat))) if raw else own_step
     for a in rng.uniform(e.action_space.low, e.action_space.high, (n, e.act_dim)):
         d.ctrl[:] = e.rotor_commands(a.tolist())
         t0 = time.perf_counter()
-        ok = all(advance() for _ in range(e.action_repeat))
+        ok = advance()
         total += time.perf_counter() - t0
         if not ok or d.ncon > 0 or not quadenv.inside_room(d.qpos):
             e.reset()

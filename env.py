@@ -258,14 +258,15 @@ class QuadEnv:
         self.t = 0
 
     def _observation_bounds(self):
-        """low, high (obs_dim,): R in [-1, 1], the IMU within its full scale, ranges in [0, 3] m."""
-        n, a = self.n_ranges, self.act_dim
-        lim = {"prev_action": ([-HOVER_COMMAND / self.authority] * a, [(1 - HOVER_COMMAND) / self.authority] * a),
-               "range_delta": ([-RANGE_CUTOFF] * n, [RANGE_CUTOFF] * n), **(self.sensors.bounds if self.sensors else {})}
+        """low, high (obs_dim,): R in [-1, 1], the IMU within its full scale, ranges in [0, 3] m,
+        then each extra block's (low list, high list)."""
+        n, a, k = self.n_ranges, self.act_dim, self.authority
+        extra = {"prev_action": ([-HOVER_COMMAND / k] * a, [(1 - HOVER_COMMAND) / k] * a),
+                 "range_delta": ([-RANGE_CUTOFF] * n, [RANGE_CUTOFF] * n),
+                 **(self.sensors.bounds if self.sensors else {})}
         r = 1.0 + 1e-9   # rotation entries are cosines; the slack covers rounding
-        block = lambda e, side: lim[e][side]
-        lo = [[-r] * 9, -IMU_LIMITS, [0.0] * n] + [block(e, 0) for e in self.obs_extras]
-        hi = [[r] * 9, IMU_LIMITS, [RANGE_CUTOFF] * n] + [block(e, 1) for e in self.obs_extras]
+        lo = [[-r] * 9, -IMU_LIMITS, [0.0] * n] + [extra[e][0] for e in self.obs_extras]
+        hi = [[r] * 9, IMU_LIMITS, [RANGE_CUTOFF] * n] + [extra[e][1] for e in self.obs_extras]
         return np.concatenate(lo), np.concatenate(hi)
 
     def rotor_commands(self, a):
@@ -377,6 +378,8 @@ class QuadEnv:
                 break
             if k < self.action_repeat - 1:
                 paper_reward += self._paper_reward_inside()   # a step inside the decision
+        if not unstable:       # the acceleration stage once more: the accelerometer of the state reached
+            mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
         self.t += 1
         # a diverged state is never returned: keep the last good reading
         obs = self._last_obs if unstable else self._observation(u)
@@ -389,18 +392,17 @@ class QuadEnv:
 
     # ---- internals
     def _advance(self):
-        """Integrate one physics step and leave every derived quantity at the NEW state.
+        """Integrate one physics step and leave the contacts and sensors at the NEW state.
 
         mj_step computes sensors and contacts before it integrates, so they would be one
         step stale. Instead: mj_step2 (actuation, acceleration, Euler step) then mj_step1
-        (kinematics, contacts, rangefinders, gyro of the new state), then the
-        acceleration stage again so the accelerometer belongs to the new state too.
-        Together this equals mj_step followed by mj_forward, for about one step's cost.
+        (kinematics, contacts, rangefinders, gyro of the new state). The accelerometer needs
+        the acceleration stage too: step() runs it once, on the state its decision reaches
+        (with this, mj_step followed by mj_forward, for about one step's cost).
         """
         m, d = self.model, self.data
         mujoco.mj_step2(m, d)
         mujoco.mj_step1(m, d)
-        mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)
         # quad.xml disables MuJoCo's auto-reset, so a diverged state shows as non-finite
         # or absurd velocities (MuJoCo's own warning threshold is 1e10)
         v = self._qvel
