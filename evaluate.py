@@ -287,7 +287,7 @@ def main(argv=None):
         if not args.no_figures:
             os.makedirs(out, exist_ok=True)
             import figures      # matplotlib, only when there are figures to draw
-            for path in figures.save_figures(results, out, args.scenario, args.show, label):
+            for path in figures.save_figures(results, out, args.scenario, BAR, args.show, label):
                 print(f"wrote {path}")
         return 0
     except runs.BadInput as e:

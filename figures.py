@@ -7,7 +7,6 @@ import os
 import numpy as np
 
 import env as quadenv
-import evaluate
 
 SCENARIO_TITLES = {"test": "Table III test starts",
                    "wall": "wall scenario (1.5 m from a wall, flying at it at 1 m/s)"}
@@ -17,8 +16,7 @@ CONTROLLER_TEXT = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "hand-t
 COLORS = {"agent": "tab:blue", "random": "tab:orange", "pd": "tab:green", "pd-flow": "tab:olive"}
 CRASH_MARKERS = {"floor": "v", "wall": "s", "ceiling": "^"}   # the surface a crash hit
 PER_FLIGHT_BARS = 10           # Fig. 7: one bar per flight up to this many flights, else a summary
-BAR = evaluate.BAR             # the nominal bar's limits, drawn on Fig. 8
-BAR_LINES = {"roll": BAR["roll_deg"], "pitch": BAR["pitch_deg"], "yaw rate": BAR["yaw_rate_dps"]}
+BAR_KEYS = {"roll": "roll_deg", "pitch": "pitch_deg", "yaw rate": "yaw_rate_dps"}   # evaluate.BAR's
 BAR_UNITS = {"roll": "deg", "pitch": "deg", "yaw rate": "deg/s"}
 
 
@@ -84,11 +82,12 @@ def draw_fig7(plt, all_results, scenario, source):
     return fig
 
 
-def draw_fig8(plt, all_results, scenario, source, step_s):
+def draw_fig8(plt, all_results, scenario, source, step_s, bar):
     """Fig. 8 analogue over the first flight: roll, pitch, yaw (from its start), yaw rate and
-    eq. (10) per physics step of step_s s. The angle panels are scaled to the agent (the first
-    controller): a curve that leaves the scale is marked where it leaves."""
-    names = list(all_results)
+    eq. (10) per physics step of step_s s, with the limits of the nominal bar (evaluate.BAR).
+    The angle panels are scaled to the agent (the first controller): a curve that leaves the
+    scale is marked where it leaves."""
+    names, bar_lines = list(all_results), {k: bar[key] for k, key in BAR_KEYS.items()}
     fig, axes = plt.subplots(5, 1, figsize=(10, 11), sharex=True, layout="constrained")
     traces = {}
     for name in names:
@@ -97,7 +96,7 @@ def draw_fig8(plt, all_results, scenario, source, step_s):
         yaw = np.unwrap(tr["yaw"])
         traces[name] = (np.arange(1, len(tr["roll"]) + 1) * dt, [np.degrees(a) for a in (
             tr["roll"], tr["pitch"], yaw - yaw[0], tr["yaw_rate"])], first, dt)
-    scale = [1.2 * max(np.abs(y).max(), BAR_LINES.get(k, 5.0)) for y, k in
+    scale = [1.2 * max(np.abs(y).max(), bar_lines.get(k, 5.0)) for y, k in
              zip(traces[names[0]][1], ("roll", "pitch", "yaw", "yaw rate"))]
     for name, (t, angles, first, dt) in traces.items():
         label = f"{name}: " + (f"crashed at {first['time']:.2f} s" if first["crashed"] else "survived")
@@ -117,8 +116,8 @@ def draw_fig8(plt, all_results, scenario, source, step_s):
     for ax, key in zip(axes, ("roll", "pitch", None, "yaw rate")):
         if key:
             for sign in (-1, 1):
-                ax.axhline(sign * BAR_LINES[key], color="k", ls="--", lw=0.8,
-                           label=f"the bar: mean |{key}| under {BAR_LINES[key]:g} {BAR_UNITS[key]}"
+                ax.axhline(sign * bar_lines[key], color="k", ls="--", lw=0.8,
+                           label=f"the bar: mean |{key}| under {bar_lines[key]:g} {BAR_UNITS[key]}"
                            if sign > 0 else None)
             ax.legend(*[h[-1:] for h in ax.get_legend_handles_labels()], loc="upper right", fontsize=8)
     handles, labels = axes[0].get_legend_handles_labels()
@@ -191,18 +190,18 @@ def draw_paths(plt, all_results, scenario, source):
     return fig
 
 
-def save_figures(all_results, out, scenario, show=False, source=None):
-    """fig7_*, fig8_*, rotors_* and trajectories_*.png of the flights in all_results;
-    source names the agent's checkpoint in the titles."""
+def save_figures(all_results, out, scenario, bar, show=False, source=None):
+    """fig7_*, fig8_*, rotors_* and trajectories_*.png of the flights in all_results; bar: the
+    nominal bar (evaluate.BAR) that Fig. 8 draws; source names the agent's checkpoint in the titles."""
     import matplotlib
     if not show:
         matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     step_s = quadenv.compile_model("a").opt.timestep          # one physics step, 0.01 s
     drawn = {"fig7": draw_fig7(plt, all_results, scenario, source),
-               "fig8": draw_fig8(plt, all_results, scenario, source, step_s),
-               "rotors": draw_rotors(plt, all_results, scenario, source),
-               "trajectories": draw_paths(plt, all_results, scenario, source)}
+             "fig8": draw_fig8(plt, all_results, scenario, source, step_s, bar),
+             "rotors": draw_rotors(plt, all_results, scenario, source),
+             "trajectories": draw_paths(plt, all_results, scenario, source)}
     paths = [savefig(fig, out, f"{name}_{scenario}.png") for name, fig in drawn.items()]
     if show:
         plt.show()

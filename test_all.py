@@ -2006,7 +2006,7 @@ def test_the_core_files_import_none_of_the_extras():
     assert project_imports("env.py") == set() and project_imports("ddpg_numpy.py") == set()
     assert project_imports("world.py") == project_imports("sensors.py") == {"env"}
     assert project_imports("evaluate.py") <= {"kernels", "runs", "env", "sensors"}   # figures in main()
-    assert project_imports("figures.py") == {"env", "evaluate"}
+    assert project_imports("figures.py") == {"env"}
 
 
 # =================================================================================
