@@ -99,6 +99,9 @@ EXPERIMENTS = {
                         "does the robust preset stop at its 2000 episodes still learning? its 15 minutes bind"),
     "robust-velocity-0.3": (ROBUST_FLOW + ["--velocity-weight", "0.3"], (0, 1),
                             "does a penalty on the speed squared three times the improved reward's teach the robust preset to hold still?"),
+    "robust-world-starts-30": (["--preset", "robust", "--eval-world-starts", "30"], (0, 1, 2),
+                               "does a policy kept on 30 starts in the varied world, not 10, pass more "
+                               "of the real room?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }

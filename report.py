@@ -39,6 +39,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust": "the robust preset: the real room, the flow deck and its velocity",
     "robust-no-flow-velocity": "the robust preset without the flow deck's velocity (as the rows below ran)",
     "robust-no-flow": "the robust preset without the flow deck",
+    "robust-world-starts-30": "the robust preset, its policy kept on 30 starts in its world, not 10",
     "robust-no-pillars": "the robust preset without pillars in training",
     "robust-batch-128": "the robust preset with a minibatch of 128",
     "robust-batch-128-more-pillars": "the robust preset with a minibatch of 128 and 4 to 12 pillars",
