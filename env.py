@@ -203,7 +203,8 @@ class QuadEnv:
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
-                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"], sensors=None):
+                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"], action_weight=IMPROVED_WEIGHTS["action"],
+                 sensors=None):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -223,9 +224,10 @@ class QuadEnv:
         self.authority = float(hover_authority)     # action="hover": rotor = 0.34 + authority u
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
-        if not float(velocity_weight) >= 0.0:
-            raise ValueError(f"velocity_weight must be >= 0, got {velocity_weight}")
-        self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight))   # reward="improved"
+        if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0):
+            raise ValueError(f"velocity_weight and action_weight must be >= 0, got {velocity_weight}, {action_weight}")
+        self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight),   # reward="improved"
+                            action=float(action_weight))
         self.model = compile_model(layout, world)
         self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep * self.action_repeat   # s per decision
@@ -289,7 +291,8 @@ class QuadEnv:
         return {"reward": self.reward_kind, "layout": self.layout, "max_steps": self.max_steps,
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
-                "hover_authority": self.authority, "velocity_weight": self.weights["linear_velocity"]}
+                "hover_authority": self.authority, "velocity_weight": self.weights["linear_velocity"],
+                "action_weight": self.weights["action"]}
 
     # ---- saving and restoring an episode in flight (for interrupted training runs)
     def get_state(self):

@@ -2450,6 +2450,20 @@ def test_velocity_weight_scales_the_improved_rewards_velocity_penalty_only():
         QuadEnv(velocity_weight=-1.0)
 
 
+def test_action_weight_scales_the_improved_rewards_action_size_penalty_only():
+    u = [0.5, -0.5, 0.5, 0.5]                                          # |u|^2 = 1
+    base, free = QuadEnv(reward="improved"), QuadEnv(reward="improved", action_weight=0.0)
+    paper = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0)
+    t0 = base.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], u, [0.0] * 4)
+    t1 = free.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], u, [0.0] * 4)
+    assert t0["action"] == pytest.approx(-0.05) and t1["action"] == 0.0    # by hand: 0.05 x 1
+    assert t0["action_change"] == t1["action_change"] == pytest.approx(-0.1)   # 0.1 x |u - 0|^2
+    assert {k: x for k, x in t0.items() if k != "action"} == {k: x for k, x in t1.items() if k != "action"}
+    assert QuadEnv(**free.kwargs()).weights == free.weights
+    with pytest.raises(ValueError, match="action_weight"):
+        QuadEnv(action_weight=-0.1)
+
+
 @pytest.mark.parametrize("z, vel, euler", [(0.05, [0, 0, 0], 0), (4.2, [0, 0, 0], 0), (1.0, [8.0, 0, 0], 0),
                                            (1.0, [0, 0, 0], 70)])
 def test_flow_is_invalid_below_80_mm_above_4_m_past_its_rate_or_tilted_away_from_the_floor(z, vel, euler):

@@ -43,6 +43,8 @@ SETTINGS = {
                         "action hover: rotor = 0.34 + authority u"),
     "velocity_weight": (quadenv.IMPROVED_WEIGHTS["linear_velocity"],) * 2
                        + ("reward improved: the weight of its |v|^2 penalty per decision (V.C)",),
+    "action_weight": (quadenv.IMPROVED_WEIGHTS["action"],) * 2
+                     + ("reward improved: the weight of its |u|^2 penalty per decision (stay near hover)",),
     "obs_extras": ("", "prev_action,range_delta",
                    f"memory after the 29 inputs, from {','.join(quadenv.OBS_EXTRAS + sensors.NAMES)}"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
@@ -231,6 +233,7 @@ def make_env(cfg, world=None):
                             action_repeat=cfg["action_repeat"], action=cfg["action"],
                             obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
                             hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
+                            action_weight=cfg["action_weight"],
                             world=quadworld.World(ranges) if ranges else None)
 
 
