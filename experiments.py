@@ -102,6 +102,9 @@ EXPERIMENTS = {
     "robust-world-starts-30": (["--preset", "robust", "--eval-world-starts", "30"], (0, 1, 2),
                                "does a policy kept on 30 starts in the varied world, not 10, pass more "
                                "of the real room?"),
+    "robust-action-weight-0": (["--preset", "robust", "--action-weight", "0"], (0, 1, 2),
+                               "does the penalty on |u|^2, which pulls every drone to the nominal hover "
+                               "command, keep a light drone from trimming its thrust down?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }
