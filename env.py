@@ -203,8 +203,8 @@ class QuadEnv:
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
-                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"], action_weight=IMPROVED_WEIGHTS["action"],
-                 sensors=None):
+                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"],
+                 action_weight=IMPROVED_WEIGHTS["action"], sensors=None):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -225,7 +225,8 @@ class QuadEnv:
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
         if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0):
-            raise ValueError(f"velocity_weight and action_weight must be >= 0, got {velocity_weight}, {action_weight}")
+            raise ValueError(f"velocity_weight and action_weight must be >= 0, "
+                             f"got {velocity_weight}, {action_weight}")
         self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight),   # reward="improved"
                             action=float(action_weight))
         self.model = compile_model(layout, world)

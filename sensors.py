@@ -64,17 +64,22 @@ class Sensors:
         self.names = tuple(e for e in extras if e in NAMES)
 
     def attach(self, env):
-        """Sizes, bounds and scales of the blocks for env (its ranges and decision time)."""
+        """Sizes, bounds (low list, high list) and scales of the blocks for env (its ranges
+        and decision time)."""
         n, self.keep, self.dt = env.n_ranges, math.exp(-env.dt / RANGE_RATE_TIME), env.dt
         self.body = env.model.body("quad").id
         self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2}
-        self.bounds = {"range_rate": ([-quadenv.RANGE_CUTOFF / env.dt] * n, [quadenv.RANGE_CUTOFF / env.dt] * n),
-                       "flow": ([-FLOW_MAX_RATE] * 2 + [0.0, 0.0], [FLOW_MAX_RATE] * 2 + [FLOW_MAX_HEIGHT * 1.1, 1.0]),
+        rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
+        self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
+                       "flow": ([-FLOW_MAX_RATE, -FLOW_MAX_RATE, 0.0, 0.0],
+                                [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
                        "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2)}
-        self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0], "flow_velocity": [1.0, 1.0]}
+        self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
+                      "flow_velocity": [1.0, 1.0]}
         self.reset(n)
 
     def reset(self, n):
+        """Every block at rest at the start of an episode (n ranges)."""
         self.rate = [0.0] * n          # range_rate starts at rest
         self.flow = None               # the flow deck's first reading is its own
         self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
@@ -106,6 +111,7 @@ class Sensors:
         return reading
 
     def get_state(self):
+        """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
         return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v}
 
     def set_state(self, state):
