@@ -105,6 +105,9 @@ EXPERIMENTS = {
     "robust-action-weight-0": (["--preset", "robust", "--action-weight", "0"], (0, 1, 2),
                                "does the penalty on |u|^2, which pulls every drone to the nominal hover "
                                "command, keep a light drone from trimming its thrust down?"),
+    "robust-fast-ramp": (["--preset", "robust", "--world-ramp", "500"], (0, 1, 2),
+                         "does a world that widens over 500 episodes, not 1000, buy the policy more of "
+                         "its 15 minutes at the full ranges?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }

@@ -39,6 +39,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust": "the robust preset: the real room, the flow deck and its velocity",
     "robust-no-flow-velocity": "the robust preset without the flow deck's velocity (as the rows below ran)",
     "robust-no-flow": "the robust preset without the flow deck",
+    "robust-fast-ramp": "the robust preset, its world widening over 500 episodes, not 1000",
     "robust-action-weight-0": "the robust preset without its penalty on the command's size |u|^2",
     "robust-world-starts-30": "the robust preset, its policy kept on 30 starts in its world, not 10",
     "robust-no-pillars": "the robust preset without pillars in training",
