@@ -1181,6 +1181,8 @@ def test_resume_without_a_checkpoint_gives_one_line(tmp_path, capsys):
     (["--noise-std", "-0.1"], "--noise-std"), (["--episodes", "many"], "--episodes"),
     (["--max-minutes", "-1"], "--max-minutes"), (["--hidden", "64,x"], "--hidden"),
     (["--obs-extras", "prev_action,nope"], "--obs-extras"), (["--seed", "-3"], "--seed"),
+    (["--obs-extras", "flow_velocity,flow"], "give flow before it"),
+    (["--action-weight", "-0.1"], "--action-weight"), (["--eval-world-starts", "-1"], "--eval-world-starts"),
     (["--out", os.path.join(HERE, "env.py")], "is a file")])
 def test_bad_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
     out = ["--out", str(tmp_path / "x")] if "--out" not in flags else []

@@ -282,10 +282,15 @@ def new_config(given):
     if cfg["noise_switch"] is None:
         cfg["noise_switch"] = cfg["episodes"] // 2    # the paper: 10,000 of 20,000
     runs.check(cfg)
-    bad = [e for e in cfg["obs_extras"].split(",") if e and e not in quadenv.OBS_EXTRAS + sensors.NAMES]
+    extras = [e for e in cfg["obs_extras"].split(",") if e]
+    bad = [e for e in extras if e not in quadenv.OBS_EXTRAS + sensors.NAMES]
     if bad:
         runs.fail(f"argument --obs-extras: unknown {bad[0]!r} "
                   f"(choose from {', '.join(quadenv.OBS_EXTRAS + sensors.NAMES)})")
+    try:
+        sensors.Sensors(extras)          # the order its blocks need (flow before flow_velocity)
+    except ValueError as e:
+        runs.fail(f"argument --obs-extras: {e}")
     return cfg
 
 
