@@ -352,7 +352,7 @@ class QuadEnv:
         self._u_prev = [0.0] * self.act_dim     # as if the last command were hover
         self._seen_prev = None                  # so the first range_delta is 0
         if self.sensors:
-            self.sensors.reset(self.n_ranges)
+            self.sensors.reset()
         obs = self._observation(self._u_prev)
         return obs, self._info(self._u_prev, collided=False, unstable=False)
 
@@ -382,8 +382,8 @@ class QuadEnv:
                 break
             if k < self.action_repeat - 1:
                 paper_reward += self._paper_reward_inside()   # a step inside the decision
-        if not unstable:       # the acceleration stage once more: the accelerometer of the state reached
-            mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
+        if not unstable:
+            self._sense_acceleration()
         self.t += 1
         # a diverged state is never returned: keep the last good reading
         obs = self._last_obs if unstable else self._observation(u)
@@ -401,8 +401,8 @@ class QuadEnv:
         mj_step computes sensors and contacts before it integrates, so they would be one
         step stale. Instead: mj_step2 (actuation, acceleration, Euler step) then mj_step1
         (kinematics, contacts, rangefinders, gyro of the new state). The accelerometer needs
-        the acceleration stage too: step() runs it once, on the state its decision reaches
-        (with this, mj_step followed by mj_forward, for about one step's cost).
+        the acceleration stage too: step() runs _sense_acceleration once, on the state its
+        decision reaches (with it, mj_step followed by mj_forward, for about one step's cost).
         """
         m, d = self.model, self.data
         mujoco.mj_step2(m, d)
@@ -411,6 +411,11 @@ class QuadEnv:
         # or absurd velocities (MuJoCo's own warning threshold is 1e10)
         v = self._qvel
         return bool(v.dot(v) < 1e12)  # False for NaN too
+
+    def _sense_acceleration(self):
+        """The acceleration stage once more, so the accelerometer reads the current state (the
+        next mj_step2 recomputes this stage anyway, so a step inside a decision needs none)."""
+        mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
 
     def _kinematics(self):
         """pos (3,) m and vel (3,) m/s in the world frame, angvel (3,) rad/s in the body frame:

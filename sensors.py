@@ -67,7 +67,9 @@ class Sensors:
         """Sizes, bounds (low list, high list) and scales of the blocks for env (its ranges
         and decision time)."""
         n, self.keep, self.dt = env.n_ranges, math.exp(-env.dt / RANGE_RATE_TIME), env.dt
-        self.body = env.model.body("quad").id
+        d = env.data   # views made once (they follow every step): the body's R, qpos, qvel
+        self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
+        self.n = n
         self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2}
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
         self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
@@ -76,11 +78,11 @@ class Sensors:
                        "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2)}
         self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
                       "flow_velocity": [1.0, 1.0]}
-        self.reset(n)
+        self.reset()
 
-    def reset(self, n):
-        """Every block at rest at the start of an episode (n ranges)."""
-        self.rate = [0.0] * n          # range_rate starts at rest
+    def reset(self):
+        """Every block at rest at the start of an episode."""
+        self.rate = [0.0] * self.n     # range_rate starts at rest
         self.flow = None               # the flow deck's first reading is its own
         self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
 
@@ -102,8 +104,8 @@ class Sensors:
 
     def flow_now(self, env):
         """The flow deck's reading of env's current state (flow_reading), with its noise."""
-        qvel, rng = env.data.qvel.tolist(), env.np_random
-        reading = flow_reading(env.data.xmat[self.body].tolist(), float(env.data.qpos[2]), qvel[:3], qvel[3:])
+        qvel, rng = self.qvel.tolist(), env.np_random
+        reading = flow_reading(self.R.tolist(), float(self.qpos[2]), qvel[:3], qvel[3:])
         if reading[3]:                                 # the noisy reading stays within the deck's range
             flow = [quadenv.clip(x + FLOW_NOISE * rng.standard_normal(), -FLOW_MAX_RATE, FLOW_MAX_RATE)
                     for x in reading[:2]]

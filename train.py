@@ -26,6 +26,8 @@ import evaluate
 import sensors                # the robust preset's extra inputs
 import world as quadworld     # the robust preset's world that varies
 
+EXTRAS = quadenv.OBS_EXTRAS + sensors.NAMES   # every --obs-extras block: env.py's, then sensors.py's
+
 # ---- every setting of a run: name: (paper, improved, help). The paper column is the
 # paper's MDP and agent (IV.A, IV.B, Table I, the authors' code); the improved column goes
 # past it (README, "Departures"). Every flag of train.py is generated from this table.
@@ -46,7 +48,7 @@ SETTINGS = {
     "action_weight": (quadenv.IMPROVED_WEIGHTS["action"],) * 2
                      + ("reward improved: the weight of its |u|^2 penalty per decision (stay near hover)",),
     "obs_extras": ("", "prev_action,range_delta",
-                   f"memory after the 29 inputs, from {','.join(quadenv.OBS_EXTRAS + sensors.NAMES)}"),
+                   f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
                                     "nominal (the paper's) or one that varies"),
     # the agent, Table I, Fig. 4, 5
@@ -283,10 +285,10 @@ def new_config(given):
         cfg["noise_switch"] = cfg["episodes"] // 2    # the paper: 10,000 of 20,000
     runs.check(cfg)
     extras = [e for e in cfg["obs_extras"].split(",") if e]
-    bad = [e for e in extras if e not in quadenv.OBS_EXTRAS + sensors.NAMES]
+    bad = [e for e in extras if e not in EXTRAS]
     if bad:
         runs.fail(f"argument --obs-extras: unknown {bad[0]!r} "
-                  f"(choose from {', '.join(quadenv.OBS_EXTRAS + sensors.NAMES)})")
+                  f"(choose from {', '.join(EXTRAS)})")
     try:
         sensors.Sensors(extras)          # the order its blocks need (flow before flow_velocity)
     except ValueError as e:
