@@ -6,6 +6,10 @@ that lose nothing, and past the paper. Each test asserts a number that could be 
 physics against hand calculations, rewards against hand-worked cases, gradients against
 finite differences, and same seed -> same numbers.
 """
+import kernels
+
+kernels.pin()   # before numpy loads: the same float kernels as the programs the tests start
+
 import copy
 import csv
 import json
@@ -1530,7 +1534,8 @@ def test_gymnasium_human_mode_syncs_the_viewer_each_decision_in_real_time(monkey
 def test_gymnasium_bad_render_mode_or_no_opengl_says_so_in_one_line(monkeypatch):
     gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
     import gymnasium_env  # noqa: F401
-    with pytest.raises(ValueError, match="unknown render_mode 'ansi': choose from None, human, rgb_array"):
+    with pytest.raises(ValueError, match="unknown render_mode 'ansi': choose from None, human, rgb_array"), \
+            pytest.warns(UserWarning, match="not in the possible render_modes"):   # gymnasium's own word
         gymnasium.make("QuadRoom-v0", render_mode="ansi")
 
     def no_context(*args):
