@@ -288,8 +288,9 @@ def main(argv=None):
         print("bench.py: error: argument --steps: must be >= 1", file=sys.stderr)
         return 2
     r = measure(args.steps, args.tests)
+    width = max(len(what) for what, _, _ in r["rows"]) + 2
     for what, t, ratio in r["rows"]:
-        print(f"{what:<56}{t:>28}  {ratio}")
+        print(f"{what:<{width}}{t:>28}  {ratio}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(r, f, indent=2)

@@ -24,10 +24,9 @@ FORMAT = "ddpg_numpy-2"     # checkpoint format marker
 
 # Shapes in comments: B batch, S obs_dim, A act_dim, H hidden width; arrays are batch-major.
 
-# Output kinds of the last layer, each forward beside its derivative (clip's z == y is 1 inside
-# [0, 1], 0 where clipped). "clip" is the paper's actor (linear, clipped to [0, 1]), but a
-# clipped output has zero gradient once saturated, so a policy stuck at 0 or 1 never recovers;
-# "sigmoid" (to [0, 1]) and "tanh" (to [-1, 1]) are the smooth alternatives.
+# Output kinds of the last layer, each forward beside its derivative. "clip" is the paper's actor
+# (linear, clipped to [0, 1]: z == y is 1 inside, 0 where clipped, so a saturated policy never
+# recovers); "sigmoid" (to [0, 1]) and "tanh" (to [-1, 1]) are the smooth alternatives.
 OUTPUTS = {  # kind: (y = f(z),                                dy/dz from z and y)
     "linear":   (lambda z: z,                                  lambda z, y: 1.0),
     "clip":     (lambda z: np.minimum(np.maximum(z, 0.0), 1.0), lambda z, y: z == y),
@@ -64,11 +63,9 @@ class MLP:
             raise ValueError(f"out must be one of {OUT_KINDS}, got {out!r}")
         self.sizes, self.out, self.dtype = tuple(sizes), out, np.dtype(dtype)
         self.L = len(self.sizes) - 1
-        # All parameters in one flat vector, params[...] views into it: Adam and the soft
-        # update then treat a whole network as one array, and a checkpoint stores one array.
-        # Keras DDPG example init: Glorot uniform weights, zero biases; the actor's last
-        # weights U(-last_init, last_init) so that its first outputs sit near zero. Drawn in
-        # Keras's (n_out, n_in) shape, then transposed.
+        # All parameters in one flat vector theta, params[...] views into it: Adam, the soft update
+        # and a checkpoint see one array. Init as the Keras DDPG example: Glorot uniform weights
+        # (drawn (n_out, n_in), then transposed), zero biases, the actor's last U(+-last_init): outputs near 0.
         pairs, rng = list(zip(self.sizes[:-1], self.sizes[1:])), np.random.default_rng(seed)
         self.theta = np.zeros(sum(m * n + n for m, n in pairs), self.dtype)
         self.dtheta = np.zeros_like(self.theta)                       # dL/dtheta, same layout
@@ -87,9 +84,8 @@ class MLP:
             m, n = pairs[-1]
             self.params[f"W{self.L}"][...] = rng.uniform(-last_init, last_init, (n, m)).T
 
-    # np.dot rather than @: the same products, but matmul costs more per call at these sizes
-    # and takes a slow path for the critic's (B, 1) @ (1, H) in backward. Hidden layers add
-    # b and take tanh in place: z itself is not kept, and a fresh (B, H) array costs time.
+    # np.dot rather than @: the same products, but matmul costs more per call at these sizes and
+    # is slow for the critic's (B, 1) @ (1, H). Hidden layers add b and take tanh in place.
     def forward(self, x):
         """x (B, n_in) -> y (B, n_out), cache = (layer inputs, last pre-activation z, y)."""
         hs = [x]
@@ -132,8 +128,7 @@ class Adam:
         """One update of theta from dL/dtheta (the same shape)."""
         self.t += 1
         b1, b2 = self.beta1, self.beta2
-        # the bias correction folded into the step size alpha_t: the form at the end of Kingma
-        # & Ba's Section 2 (eps in the role of their eps-hat), and what Keras does
+        # bias correction folded into alpha_t: Kingma & Ba's Section 2 form (eps as their eps-hat), as Keras
         alpha_t = self.lr * math.sqrt(1 - b2 ** self.t) / (1 - b1 ** self.t)
         self.m = b1 * self.m + (1 - b1) * grad
         self.v = b2 * self.v + (1 - b2) * grad * grad

@@ -1,11 +1,9 @@
-"""The paper's flying room (IV.A) as a plain-numpy environment around MuJoCo.
+"""The paper's flying room (IV.A) as a plain-numpy environment around MuJoCo, with Gymnasium's
+calling convention (reset -> (obs, info), step -> (obs, r, terminated, truncated, info)).
 
-QuadEnv follows Gymnasium's calling convention (reset -> (obs, info), step ->
-(obs, r, terminated, truncated, info)) without depending on Gymnasium. Reading order:
-the numbers of IV.A, the reward terms of eq. (7) to (10) and the improved ones, small
-helpers, then QuadEnv. The world that varies is world.py, the real room's extra inputs (the
-flow deck) sensors.py, Gymnasium's view gymnasium_env.py.
-"""
+Reading order: the numbers of IV.A, the reward terms of eq. (7) to (10) and the improved ones,
+small helpers, QuadEnv. Beside it, never imported here: world.py (the world that varies),
+sensors.py (the flow deck), gymnasium_env.py (Gymnasium's view)."""
 import math
 import os
 
@@ -13,6 +11,7 @@ import mujoco
 import numpy as np
 
 XML_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "quad.xml")
+PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION   # what get_state saves of MjData
 
 # ---- every number of the room, its sensors and its MDP (IV.A, V.B, Tables II, III)
 ROOM_HALF_WIDTH = 4.5         # m, walls at x, y = +-4.5 (IV.A: 9 m x 9 m)
@@ -58,14 +57,12 @@ IMPROVED_WEIGHTS = {
     "action_change": 0.1,      # x |u - u_prev|^2: no bang-bang
 }
 HOVER_AUTHORITY = 0.15         # action="hover": rotor = 0.34 + 0.15 u, u in [-1, 1] (default)
-# reward="paper-velocity": eq. (10) unchanged, minus V.C's "penalty on the basis of linear and
-# angular velocities" and nothing else; with weights of 1, a speed of sqrt(14) m/s or a spin of
-# sqrt(14) rad/s costs what eq. (8) pays per step in the open room (+14)
+# reward="paper-velocity": eq. (10) minus V.C's "penalty on the basis of linear and angular
+# velocities" alone; at weights of 1, sqrt(14) m/s or rad/s costs what eq. (8) pays (+14)
 VELOCITY_WEIGHTS = {"linear_velocity": 1.0, "angular_velocity": 1.0}   # x |v|^2, x |omega|^2
 
-# Fixed input scaling used by the agent instead of the authors' BatchNorm (README, Departures):
-# R is already in [-1, 1]; acceleration / 10 m/s^2; angular velocity / 10 rad/s;
-# ranges / 3 m (the same normalisation as eq. (8)).
+# Fixed input scaling instead of the authors' BatchNorm (README, Departures): R is in [-1, 1];
+# acceleration / 10 m/s^2, angular velocity / 10 rad/s, ranges / 3 m (as eq. (8) normalises).
 OBS_SCALE_BLOCKS = {"R": 1.0, "acc": 10.0, "gyro": 10.0, "ranges": RANGE_CUTOFF}
 
 # ---- reward terms, eq. (7) to (10): one function each; the total is their sum
@@ -109,8 +106,8 @@ def linear_velocity_penalty(vel, w):
 
 def action_penalty(u, u_prev, w_size, w_change):
     """Size of the command around hover (4 floats) and its change since the last decision."""
-    return (-w_size * sum([x * x for x in u]),
-            -w_change * sum([(x - y) * (x - y) for x, y in zip(u, u_prev)]))
+    change = [(x - y) * (x - y) for x, y in zip(u, u_prev)]
+    return -w_size * sum([x * x for x in u]), -w_change * sum(change)
 
 
 def improved_reward_terms(paper, collided, penalty, vel, angvel, u, u_prev, w=IMPROVED_WEIGHTS):
@@ -148,11 +145,8 @@ def yaw_quat(yaw):
 
 
 def readings_to_ranges(raw):
-    """Rangefinder sensor values (n floats) -> ranges [n floats] in m, capped at 3 m.
-
-    A miss (no geom along the ray within reach) is -1 in MuJoCo; it means "farther
-    than the cut-off", so it reads as the 3 m cut-off. The one place this is handled.
-    """
+    """Rangefinder sensor values (n floats) -> ranges [n floats] in m, capped at 3 m: MuJoCo's -1
+    for a miss (no geom within reach) means "farther than the cut-off" (the one place for it)."""
     return [RANGE_CUTOFF if x < 0.0 else x for x in raw]
 
 
@@ -192,13 +186,10 @@ class Box:
 class QuadEnv:
     """Quadrotor in the 9 x 9 x 6 m room; obs s = {R, alpha, omega, d_r} (IV.A), a = rotor commands.
 
-    The defaults are the paper's MDP. The other options serve the improved path:
-    action_repeat (decisions every k x 0.01 s), action="hover" (u in [-1, 1] around
-    the hover command) and obs_extras (memory appended after the paper's 29 inputs).
-    world: None (the paper's room), or an object that varies the drone and the air
-    (world.World); kwargs() leaves it out, so QuadEnv(**env.kwargs()) is the paper's room.
-    sensors: None, or an object that adds the obs_extras past OBS_EXTRAS (sensors.Sensors).
-    """
+    The defaults are the paper's MDP; the improved path adds action_repeat (a decision every
+    k x 0.01 s), action="hover" (u in [-1, 1] around hover) and obs_extras (memory after the
+    29 inputs). world: None (the paper's room) or a world.World that varies drone and air;
+    sensors: None or a sensors.Sensors for the obs_extras past OBS_EXTRAS."""
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
@@ -232,8 +223,7 @@ class QuadEnv:
         self.model = compile_model(layout, world)
         self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep * self.action_repeat   # s per decision
-        self._body = self.model.body("quad").id
-        self._acc = self.model.sensor("accel").adr[0]
+        self._body, self._acc = self.model.body("quad").id, self.model.sensor("accel").adr[0]
         self._gyro = self.model.sensor("gyro").adr[0]
         self._ranges = np.array([self.model.sensor(n).adr[0] for n in LAYOUTS[layout]])
         self.n_ranges = len(self._ranges)
@@ -288,7 +278,8 @@ class QuadEnv:
         return np.concatenate(blocks + [np.asarray(extra[e], float) for e in self.obs_extras])
 
     def kwargs(self):
-        """The constructor arguments that rebuild this environment: QuadEnv(**env.kwargs())."""
+        """The constructor arguments that rebuild this environment, its world left out:
+        QuadEnv(**env.kwargs()) flies the paper's room (sensors.make_env adds the inputs)."""
         return {"reward": self.reward_kind, "layout": self.layout, "max_steps": self.max_steps,
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
@@ -298,9 +289,8 @@ class QuadEnv:
     # ---- saving and restoring an episode in flight (for interrupted training runs)
     def get_state(self):
         """Everything needed to continue this episode bit for bit, JSON-serialisable."""
-        sig = mujoco.mjtState.mjSTATE_INTEGRATION
-        physics = np.empty(mujoco.mj_stateSize(self.model, sig))
-        mujoco.mj_getState(self.model, self.data, physics, sig)
+        physics = np.empty(mujoco.mj_stateSize(self.model, PHYSICS_STATE))
+        mujoco.mj_getState(self.model, self.data, physics, PHYSICS_STATE)
         return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
                 "truth": self._truth, "u_prev": self._u_prev, "ranges_prev": self._seen_prev,
                 "world": self.world and self.world.get_state(),
@@ -309,10 +299,9 @@ class QuadEnv:
 
     def set_state(self, state):
         """Restore what get_state returned; returns the observation of that moment."""
-        sig = mujoco.mjtState.mjSTATE_INTEGRATION
         if self.world:
             self.world.set_state(state["world"], self)
-        mujoco.mj_setState(self.model, self.data, np.array(state["physics"]), sig)
+        mujoco.mj_setState(self.model, self.data, np.array(state["physics"]), PHYSICS_STATE)
         mujoco.mj_forward(self.model, self.data)
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
         self._u_prev, self._seen_prev = state["u_prev"], state["ranges_prev"]
@@ -396,14 +385,10 @@ class QuadEnv:
 
     # ---- internals
     def _advance(self):
-        """Integrate one physics step and leave the contacts and sensors at the NEW state.
-
-        mj_step computes sensors and contacts before it integrates, so they would be one
-        step stale. Instead: mj_step2 (actuation, acceleration, Euler step) then mj_step1
-        (kinematics, contacts, rangefinders, gyro of the new state). The accelerometer needs
-        the acceleration stage too: step() runs _sense_acceleration once, on the state its
-        decision reaches (with it, mj_step followed by mj_forward, for about one step's cost).
-        """
+        """One physics step, with contacts and sensors at the NEW state: mj_step computes them
+        before it integrates (one step stale), so mj_step2 (actuation, acceleration, Euler step)
+        then mj_step1 (kinematics, contacts, rangefinders, gyro); the accelerometer waits for
+        _sense_acceleration, once per decision (in all, mj_step then mj_forward, one step's cost)."""
         m, d = self.model, self.data
         mujoco.mj_step2(m, d)
         mujoco.mj_step1(m, d)
@@ -413,8 +398,8 @@ class QuadEnv:
         return bool(v.dot(v) < 1e12)  # False for NaN too
 
     def _sense_acceleration(self):
-        """The acceleration stage once more, so the accelerometer reads the current state (the
-        next mj_step2 recomputes this stage anyway, so a step inside a decision needs none)."""
+        """The acceleration stage again, so that the accelerometer reads the current state (a step
+        inside a decision needs none: the next mj_step2 recomputes this stage)."""
         mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
 
     def _kinematics(self):
@@ -445,24 +430,15 @@ class QuadEnv:
         imu = [clip(x, -lim, lim) for x, lim in zip(reported[9:15], IMU_FULL_SCALE)]   # saturation
         ranges = reported[15:]
         obs = reported[:9] + imu + ranges
-        if self.obs_extras:
+        if self.obs_extras:     # memory after the 29 (the paper has none); sensors.py's blocks
             prev = ranges if self._seen_prev is None else self._seen_prev
             delta = [x - y for x, y in zip(ranges, prev)]              # m, since the last decision
+            own = {"prev_action": u, "range_delta": delta}            # u: the command just sent
             for e in self.obs_extras:
-                obs += self._extra(e, delta, u, imu)
+                obs += own[e] if e in own else self.sensors.block(e, self, delta, imu)
         self._seen_prev = ranges
         self._last_obs = np.array(obs)  # kept so that a diverged step can report the last finite reading
         return self._last_obs
-
-    def _extra(self, name, delta, u, imu):
-        """One block of the observation after the paper's 29 (the paper has none), a list;
-        delta (n floats): each range's change since the last decision (m), u (4 floats): the
-        command just sent, imu (6 floats): the accelerometer and gyro as reported."""
-        if name == "prev_action":
-            return u
-        if name == "range_delta":
-            return delta
-        return self.sensors.block(name, self, delta, imu)
 
     def reward_terms(self, paper, collided, vel, angvel, u, u_prev):
         """This environment's reward terms by name, from eq. (10)'s terms `paper`: eq. (7)-(9)

@@ -293,7 +293,7 @@ MEMORY_BLOCKS = {   # name: (its size, what it holds, the loop's body for the bl
 
 
 def memory_source_text(e):
-    """quad_memory.c: one loop per memory block, in the observation's order (env.QuadEnv._extra)."""
+    """quad_memory.c: one loop per memory block, in the observation's order (env.QuadEnv._observation)."""
     loops, o = [], 15 + e.n_ranges
     for name in e.obs_extras:
         size, what, body = MEMORY_BLOCKS[name]
@@ -310,7 +310,7 @@ def memory_source_text(e):
             if "flow_velocity" in e.obs_extras else "")
     keep = c_float(math.exp(-e.dt / sensors.RANGE_RATE_TIME))
     return f"""/* quad_memory.c: the memory inputs of quad_policy's observation, as env.py builds them
-   (QuadEnv._observation, _extra and step), exported by export.py with quad_policy.c. */
+   (QuadEnv._observation and step), exported by export.py with quad_policy.c. */
 #include <math.h>
 
 #include "quad_memory.h"
