@@ -366,7 +366,7 @@ def command_times(results):
     improved = [s["wall_minutes"] for s in results["improved"]["seeds"]]
     tests = results.get("bench", {}).get("test_suite_s")
     suite = f"; the tests took {tests:.0f} s" if tests else ""
-    return (f"On one core of the 2-core machine the results were measured on, another run training on the "
+    return (f"On one core of a 2-core machine, another run training on the "
             f"other core, the paper's 2000 episodes "
             f"took {paper['wall_minutes']:.1f} min ({paper['steps']:,} decisions), and "
             f"`python train.py --reward improved` stopped by itself after {min(improved):.1f} to "
@@ -542,8 +542,8 @@ def results_page(results, folder):
             "at the bar's 27 of 30 wall starts; `--stop-after 5 --confirm-wall-share 0.9`), on which they "
             "were measured. \"The last policy\" is those runs' `checkpoint.npz` "
             "instead of their `best.npz`; the last row doubles Table I's minibatch instead. A run's minutes "
-            "depend on how fast the machine ran while it trained (the ablations trained on an evening it ran "
-            "faster than for the improved preset's runs); its decisions do not.\n\n"
+            "depend on the machine it trained on (the improved preset's five runs were re-timed on a faster "
+            "machine than these ran on); its decisions do not.\n\n"
             "<!-- report: departures -->\n" + departures_table(results) + "\n\n"
             f"![each departure against the improved preset]({folder}/ablations.png)")
     if has(DEPARTURE_REFERENCE, "layout-b"):
