@@ -57,6 +57,7 @@ IMPROVED_WEIGHTS = {
     "action_change": 0.1,      # x |u - u_prev|^2: no bang-bang
 }
 HOVER_AUTHORITY = 0.15         # action="hover": rotor = 0.34 + 0.15 u, u in [-1, 1] (default)
+HOLD_CAP = 4.0                 # m^2: hold_weight's penalty stops growing 2 m from the start
 # reward="paper-velocity": eq. (10) minus V.C's "penalty on the basis of linear and angular
 # velocities" alone; at weights of 1, sqrt(14) m/s or rad/s costs what eq. (8) pays (+14)
 VELOCITY_WEIGHTS = {"linear_velocity": 1.0, "angular_velocity": 1.0}   # x |v|^2, x |omega|^2
@@ -102,6 +103,12 @@ def angular_velocity_penalty(angvel, w):
 def linear_velocity_penalty(vel, w):
     """V.C: penalise speed (m/s): a calm hover, not a wanderer."""
     return -w * (vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
+
+
+def hold_penalty(pos, home, w):
+    """Stay where you were put: -w |p - p_start|^2 over the floor (m), capped at HOLD_CAP so that
+    a drone far from its start is never paid to end its episode."""
+    return -w * min((pos[0] - home[0]) ** 2 + (pos[1] - home[1]) ** 2, HOLD_CAP)
 
 
 def action_penalty(u, u_prev, w_size, w_change):
@@ -195,7 +202,7 @@ class QuadEnv:
                  collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
                  velocity_weight=IMPROVED_WEIGHTS["linear_velocity"],
-                 action_weight=IMPROVED_WEIGHTS["action"], sensors=None):
+                 action_weight=IMPROVED_WEIGHTS["action"], hold_weight=0.0, sensors=None):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -215,9 +222,10 @@ class QuadEnv:
         self.authority = float(hover_authority)     # action="hover": rotor = 0.34 + authority u
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
-        if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0):
-            raise ValueError(f"velocity_weight and action_weight must be >= 0, "
-                             f"got {velocity_weight}, {action_weight}")
+        if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0 and float(hold_weight) >= 0.0):
+            raise ValueError(f"velocity_weight, action_weight and hold_weight must be >= 0, "
+                             f"got {velocity_weight}, {action_weight}, {hold_weight}")
+        self.hold_weight, self._home = float(hold_weight), [0.0, 0.0]   # reward="improved": hold_penalty
         self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight),   # reward="improved"
                             action=float(action_weight))
         self.model = compile_model(layout, world)
@@ -284,7 +292,7 @@ class QuadEnv:
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
                 "hover_authority": self.authority, "velocity_weight": self.weights["linear_velocity"],
-                "action_weight": self.weights["action"]}
+                "action_weight": self.weights["action"], "hold_weight": self.hold_weight}
 
     # ---- saving and restoring an episode in flight (for interrupted training runs)
     def get_state(self):
@@ -292,7 +300,7 @@ class QuadEnv:
         physics = np.empty(mujoco.mj_stateSize(self.model, PHYSICS_STATE))
         mujoco.mj_getState(self.model, self.data, physics, PHYSICS_STATE)
         return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
-                "truth": self._truth, "u_prev": self._u_prev, "ranges_prev": self._seen_prev,
+                "truth": self._truth, "u_prev": self._u_prev, "ranges_prev": self._seen_prev, "home": self._home,
                 "world": self.world and self.world.get_state(),
                 "rng": None if self.np_random is None else self.np_random.bit_generator.state,
                 **(self.sensors.get_state() if self.sensors else {})}
@@ -304,7 +312,7 @@ class QuadEnv:
         mujoco.mj_setState(self.model, self.data, np.array(state["physics"]), PHYSICS_STATE)
         mujoco.mj_forward(self.model, self.data)
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
-        self._u_prev, self._seen_prev = state["u_prev"], state["ranges_prev"]
+        self._u_prev, self._seen_prev, self._home = state["u_prev"], state["ranges_prev"], state["home"]
         if self.sensors:
             self.sensors.set_state(state)
         self._last_info = dict(zip(("pos", "vel", "angvel"), self._kinematics()))
@@ -334,6 +342,7 @@ class QuadEnv:
         mujoco.mj_resetData(self.model, d)
         d.qpos[0:3], d.qpos[3:7] = state["pos"], state["quat"] / np.linalg.norm(state["quat"])
         d.qvel[0:3], d.qvel[3:6] = state["vel"], state["angvel"]
+        self._home = state["pos"][:2].tolist()  # where hold_penalty measures from
         if self.world:               # this episode's drone and air, drawn after the start
             self.world.reset(self)
         mujoco.mj_forward(self.model, d)
@@ -440,9 +449,9 @@ class QuadEnv:
         self._last_obs = np.array(obs)  # kept so that a diverged step can report the last finite reading
         return self._last_obs
 
-    def reward_terms(self, paper, collided, vel, angvel, u, u_prev):
+    def reward_terms(self, paper, collided, vel, angvel, u, u_prev, pos=None):
         """This environment's reward terms by name, from eq. (10)'s terms `paper`: eq. (7)-(9)
-        with this environment's crash penalty, or the improved set."""
+        with this environment's crash penalty, or the improved set (pos (3,) for its hold term)."""
         if self.reward_kind == "paper":
             return dict(paper, collision=collision_reward(collided, self.collision_penalty))
         if self.reward_kind == "paper-velocity":
@@ -451,13 +460,16 @@ class QuadEnv:
                         linear_velocity=linear_velocity_penalty(vel, w["linear_velocity"]),
                         angular_velocity=angular_velocity_penalty(angvel, w["angular_velocity"]),
                         yaw_rate=yaw_rate_penalty(angvel, w["angular_velocity"]))   # all of omega
-        return improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev,
-                                     self.weights)
+        terms = improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev,
+                                      self.weights)
+        if self.hold_weight:
+            terms["hold"] = hold_penalty(pos.tolist(), self._home, self.hold_weight)
+        return terms
 
     def reward_term_names(self):
         """The keys of info["reward_terms"], in order."""
         z, paper = np.zeros(3), paper_reward_terms(0.0, 0.0, np.full(self.n_ranges, RANGE_CUTOFF), False, 0.0)
-        return list(self.reward_terms(paper, False, z, z, np.zeros(self.act_dim), np.zeros(self.act_dim)))
+        return list(self.reward_terms(paper, False, z, z, np.zeros(self.act_dim), np.zeros(self.act_dim), z))
 
     def _info(self, u, collided, unstable):
         """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover."""
@@ -468,7 +480,7 @@ class QuadEnv:
         else:
             pos, vel, angvel = self._kinematics()
         paper = paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY)   # eq. (10)
-        terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u, self._u_prev)
+        terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u, self._u_prev, pos)
         self._u_prev = u
         self._last_info = {"reward_terms": terms, "paper_reward": sum(paper.values()),
                            "roll": roll, "pitch": pitch, "yaw": yaw,

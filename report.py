@@ -41,6 +41,8 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-no-flow": "the robust preset without the flow deck",
     "robust-fast-ramp": "the robust preset, its world widening over 500 episodes, not 1000",
     "robust-action-weight-0": "the robust preset without its penalty on the command's size |u|^2",
+    "robust-hold": "the robust preset with the flow deck's way from the start and a reward for holding it, "
+                   "1500 episodes",
     "robust-world-starts-30": "the robust preset, its policy kept on 30 starts in its world, not 10",
     "robust-no-pillars": "the robust preset without pillars in training",
     "robust-batch-128": "the robust preset with a minibatch of 128",

@@ -87,6 +87,7 @@ RULES = {   # setting: (test of value v given every setting a, what it must be)
     "hover_authority": (lambda v, a: 0 < v <= 0.34, "must be in (0, 0.34]"),
     "velocity_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "action_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
+    "hold_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
     "eval_starts": (lambda v, a: v > 0, "must be > 0"),
     "eval_world_starts": (lambda v, a: v >= 0, "must be >= 0"),

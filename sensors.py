@@ -1,6 +1,7 @@
 """The real room's extra inputs, past the improved preset's memory: the optical-flow deck, the
-velocity over the floor it gives, and each rangefinder's smoothed rate (obs_extras "flow",
-"flow_velocity", "range_rate"; the robust preset has all three).
+velocity over the floor it gives, the way it says the drone has come, and each rangefinder's
+smoothed rate (obs_extras "flow", "flow_velocity", "flow_position", "range_rate"; the robust
+preset has all but flow_position).
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
 observation and when it saves or restores an episode, and nowhere else; env.py never imports
@@ -11,8 +12,9 @@ import math
 
 import env as quadenv
 
-NAMES = ("range_rate", "flow", "flow_velocity")
+NAMES = ("range_rate", "flow", "flow_velocity", "flow_position")
 RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
+HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
 
 # The optical-flow deck ("flow"): a downward camera and a time-of-flight ranger under the drone,
 # as Bitcraze's Flow deck v2 carries them (PixArt PMW3901, ST VL53L1x). It reports the flow of
@@ -54,30 +56,48 @@ def flow_velocity(reading, gyro):
     return [(gyro[1] - flow_x) * h, (-gyro[0] - flow_y) * h] if valid else [0.0, 0.0]
 
 
+def dead_reckon(pos, v, R, dt, keep):
+    """flow_position's step: the displacement pos [x, y] (m, world frame), leaking as keep, moved
+    on for dt by the body-frame velocity v [vx, vy] (m/s) turned into the world, (R v)_x, (R v)_y."""
+    world = (R[0] * v[0] + R[1] * v[1], R[3] * v[0] + R[4] * v[1])
+    return [keep * p + dt * x for p, x in zip(pos, world)]
+
+
+def heading_frame(pos, R):
+    """A world-frame [x, y] seen from the drone's heading (the yaw of R): what a policy can steer by."""
+    yaw = math.atan2(R[3], R[0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return [c * pos[0] + s * pos[1], -s * pos[0] + c * pos[1]]
+
+
 class Sensors:
     """The blocks of NAMES that obs_extras asks for, and their state within an episode."""
 
     def __init__(self, obs_extras):
         extras = list(obs_extras)
-        if "flow_velocity" in extras and "flow" not in extras[:extras.index("flow_velocity")]:
-            raise ValueError("obs_extras flow_velocity reads the flow deck: give flow before it")
+        for name, needs in (("flow_velocity", "flow"), ("flow_position", "flow_velocity")):
+            if name in extras and needs not in extras[:extras.index(name)]:
+                raise ValueError(f"obs_extras {name} reads {needs}: give {needs} before it")
         self.names = tuple(e for e in extras if e in NAMES)
 
     def attach(self, env):
         """Sizes, bounds (low list, high list) and scales of the blocks for env (its ranges
         and decision time)."""
         n, self.keep, self.dt = env.n_ranges, math.exp(-env.dt / RANGE_RATE_TIME), env.dt
+        self.keep_pos = math.exp(-env.dt / HOLD_TIME)
         d = env.data   # views made once (they follow every step): the body's R, qpos, qvel
         self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
         self.n = n
-        self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2}
+        self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2}
+        far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
         self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
                        "flow": ([-FLOW_MAX_RATE, -FLOW_MAX_RATE, 0.0, 0.0],
                                 [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
-                       "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2)}
+                       "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2),
+                       "flow_position": ([-far] * 2, [far] * 2)}
         self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
-                      "flow_velocity": [1.0, 1.0]}
+                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0]}
         self.reset()
 
     def reset(self):
@@ -85,6 +105,7 @@ class Sensors:
         self.rate = [0.0] * self.n     # range_rate starts at rest
         self.flow = None               # the flow deck's first reading is its own
         self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
+        self.pos = [0.0, 0.0]          # flow_position: at the start
 
     def block(self, name, env, delta, imu):
         """One block of the observation, a list; delta (n floats): each range's change since the
@@ -98,6 +119,13 @@ class Sensors:
                 v, keep = flow_velocity(self.seen, imu[3:]), self.keep
                 self.flow_v = [keep * a + (1 - keep) * b for a, b in zip(self.flow_v, v)]
             return self.flow_v
+        if name == "flow_position":                    # flow_velocity integrated in the world frame
+            R = self.R.tolist()                        # (R: the attitude the observation holds)
+            if self.seen[3]:
+                self.pos = dead_reckon(self.pos, self.flow_v, R, self.dt, self.keep_pos)
+            else:                                      # blind: no motion seen, only the leak
+                self.pos = [self.keep_pos * p for p in self.pos]
+            return heading_frame(self.pos, R)
         keep, dt = self.keep, self.dt                  # "range_rate": m/s, low-passed, so that
         self.rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self.rate, delta)]  # noise averages out
         return self.rate
@@ -114,10 +142,12 @@ class Sensors:
 
     def get_state(self):
         """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
-        return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v}
+        return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
+                "flow_position": self.pos}
 
     def set_state(self, state):
         self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
+        self.pos = state["flow_position"]
 
 
 def make_env(**kwargs):

@@ -1187,6 +1187,7 @@ def test_resume_without_a_checkpoint_gives_one_line(tmp_path, capsys):
     (["--obs-extras", "prev_action,nope"], "--obs-extras"), (["--seed", "-3"], "--seed"),
     (["--obs-extras", "flow_velocity,flow"], "give flow before it"),
     (["--action-weight", "-0.1"], "--action-weight"), (["--eval-world-starts", "-1"], "--eval-world-starts"),
+    (["--hold-weight", "-1"], "--hold-weight"), (["--obs-extras", "flow,flow_position"], "give flow_velocity before it"),
     (["--out", os.path.join(HERE, "env.py")], "is a file")])
 def test_bad_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
     out = ["--out", str(tmp_path / "x")] if "--out" not in flags else []
@@ -2432,6 +2433,47 @@ def test_the_flow_velocity_block_is_the_flow_block_solved_for_v_low_passed_and_h
     assert obs[-3] == 0.0 and list(obs[-2:]) == [0.0, 0.0]            # nothing seen: held at rest
 
 
+def test_flow_position_turns_the_body_velocity_into_the_world_and_back_to_the_heading_by_hand():
+    yawed = rot_from_euler(0, 0, math.pi / 2).ravel().tolist()       # body +x is world +y
+    moved = sensors.dead_reckon([0.1, 0.0], [1.0, 0.0], yawed, 0.02, 0.5)
+    assert moved == pytest.approx([0.05, 0.02])                     # 0.5 x 0.1 leaked; 1 m/s x 0.02 s north
+    assert sensors.heading_frame([0.0, 0.02], yawed) == pytest.approx([0.02, 0.0])   # straight ahead
+
+
+def test_the_flow_position_block_integrates_the_flow_velocity_block_and_only_leaks_while_blind():
+    with pytest.raises(ValueError, match="give flow_velocity before it"):
+        sensors.make_env(obs_extras=["flow", "flow_position"])
+    e = sensors.make_env(obs_extras=["flow", "flow_velocity", "flow_position"])
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0.3, 0.0], "angvel": [0, 0, 0.2]})
+    keep, pos = math.exp(-e.dt / sensors.HOLD_TIME), [0.0, 0.0]
+    for _ in range(6):                       # world pos = keep pos' + dt R v(flow_velocity block)
+        R = list(obs[:9])                    # no world: the observation's R is the true attitude
+        pos = sensors.dead_reckon(pos, list(obs[-4:-2]), R, e.dt, keep)
+        assert list(obs[-2:]) == pytest.approx(sensors.heading_frame(pos, R), abs=1e-12)
+        obs = e.step(np.full(4, 0.34))[0]
+    assert abs(obs[-2]) + abs(obs[-1]) > 0.01                        # it has come some way
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 5.0], "vel": [0.5, 0.0, 0.0], "angvel": [0, 0, 0]})
+    for _ in range(3):                                               # beyond the ranger's 4 m
+        obs = e.step(np.full(4, 0.34))[0]
+        assert obs[-5] == 0.0 and list(obs[-2:]) == [0.0, 0.0]       # blind: nothing seen, nothing moved
+
+
+def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
+    base, held = QuadEnv(reward="improved"), QuadEnv(reward="improved", hold_weight=0.1)
+    for e in (base, held):
+        e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0]})
+    paper, z = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0), [0.0] * 4
+    near = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
+    far = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([4.0, 2.0, 1.0]))
+    assert near["hold"] == pytest.approx(-0.1 * 0.25) and far["hold"] == pytest.approx(-0.1 * 4.0)   # 0.5 m; 3 m, capped
+    plain = base.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
+    assert "hold" not in plain and {k: x for k, x in near.items() if k != "hold"} == plain
+    assert held.reward_term_names() == base.reward_term_names() + ["hold"]
+    assert QuadEnv(**held.kwargs()).hold_weight == 0.1
+    with pytest.raises(ValueError, match="hold_weight"):
+        QuadEnv(hold_weight=-0.1)
+
+
 def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys, monkeypatch):
     import export
     monkeypatch.delitem(export.MEMORY_BLOCKS, "flow_velocity")     # as if it had no C version
@@ -2530,17 +2572,18 @@ def test_walls_move_with_the_room_and_leaving_it_is_a_crash():
 def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_after_a_resume():
     def make():
         return varied(quadworld.WORLDS["real-room"], reward="improved", action="hover", action_repeat=2,
-                      obs_extras=["prev_action", "range_delta", "range_rate", "flow", "flow_velocity"],
-                      hover_authority=0.25)
+                      obs_extras=["prev_action", "range_delta", "range_rate", "flow", "flow_velocity",
+                                  "flow_position"], hover_authority=0.25, hold_weight=0.1)
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)
     for _ in range(20):
         e.step(rng.uniform(-0.3, 0.3, 4))
     state = json.loads(json.dumps(e.get_state()))        # walls, pillars, flow and rates in flight
     actions = rng.uniform(-0.3, 0.3, (30, 4))
-    first = [e.step(a)[0] for a in actions]
+    first = [e.step(a)[:2] for a in actions]
     f = make()
     f.reset(seed=99)
     f.set_state(state)
     assert f.half_width == e.half_width and f.world.episode["pillars"] == e.world.episode["pillars"]
-    assert all(np.array_equal(x, f.step(a)[0]) for x, a in zip(first, actions))
+    again = [f.step(a)[:2] for a in actions]               # observations and rewards (hold's start)
+    assert all(np.array_equal(x, y) and r == q for (x, r), (y, q) in zip(first, again))

@@ -47,6 +47,8 @@ SETTINGS = {
                        + ("reward improved: the weight of its |v|^2 penalty per decision (V.C)",),
     "action_weight": (quadenv.IMPROVED_WEIGHTS["action"],) * 2
                      + ("reward improved: the weight of its |u|^2 penalty per decision (stay near hover)",),
+    "hold_weight": (0.0, 0.0, "reward improved: the weight of its hold term, min(|p - p_start|^2, 4 m^2) "
+                              "over the floor per decision (0: none)"),
     "obs_extras": ("", "prev_action,range_delta",
                    f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
@@ -235,7 +237,7 @@ def make_env(cfg, world=None):
                             action_repeat=cfg["action_repeat"], action=cfg["action"],
                             obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
                             hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
-                            action_weight=cfg["action_weight"],
+                            action_weight=cfg["action_weight"], hold_weight=cfg["hold_weight"],
                             world=quadworld.World(ranges) if ranges else None)
 
 
