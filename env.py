@@ -57,7 +57,7 @@ IMPROVED_WEIGHTS = {
     "action_change": 0.1,      # x |u - u_prev|^2: no bang-bang
 }
 HOVER_AUTHORITY = 0.15         # action="hover": rotor = 0.34 + 0.15 u, u in [-1, 1] (default)
-HOLD_CAP = 4.0                 # m^2: hold_weight's penalty stops growing 2 m from the start
+HOLD_CAP = 4.0                 # m^2: each part of the hold term stops growing 2 m from the start
 # reward="paper-velocity": eq. (10) minus V.C's "penalty on the basis of linear and angular
 # velocities" alone; at weights of 1, sqrt(14) m/s or rad/s costs what eq. (8) pays (+14)
 VELOCITY_WEIGHTS = {"linear_velocity": 1.0, "angular_velocity": 1.0}   # x |v|^2, x |omega|^2
@@ -105,10 +105,11 @@ def linear_velocity_penalty(vel, w):
     return -w * (vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
 
 
-def hold_penalty(pos, home, w):
-    """Stay where you were put: -w |p - p_start|^2 over the floor (m), capped at HOLD_CAP so that
-    a drone far from its start is never paid to end its episode."""
-    return -w * min((pos[0] - home[0]) ** 2 + (pos[1] - home[1]) ** 2, HOLD_CAP)
+def hold_penalty(pos, home, w, w_height):
+    """Stay where you were put: -w |p - p_start|^2 over the floor, -w_height (z - z_start)^2 (m),
+    each capped at HOLD_CAP so that a drone far from its start is never paid to end its episode."""
+    floor = -w * min((pos[0] - home[0]) ** 2 + (pos[1] - home[1]) ** 2, HOLD_CAP)
+    return floor - w_height * min((pos[2] - home[2]) ** 2, HOLD_CAP)
 
 
 def action_penalty(u, u_prev, w_size, w_change):
@@ -202,7 +203,8 @@ class QuadEnv:
                  collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
                  velocity_weight=IMPROVED_WEIGHTS["linear_velocity"],
-                 action_weight=IMPROVED_WEIGHTS["action"], hold_weight=0.0, sensors=None):
+                 action_weight=IMPROVED_WEIGHTS["action"], hold_weight=0.0, hold_height_weight=0.0,
+                 sensors=None):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -222,10 +224,12 @@ class QuadEnv:
         self.authority = float(hover_authority)     # action="hover": rotor = 0.34 + authority u
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
-        if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0 and float(hold_weight) >= 0.0):
-            raise ValueError(f"velocity_weight, action_weight and hold_weight must be >= 0, "
-                             f"got {velocity_weight}, {action_weight}, {hold_weight}")
-        self.hold_weight, self._home = float(hold_weight), [0.0, 0.0]   # reward="improved": hold_penalty
+        weights = (velocity_weight, action_weight, hold_weight, hold_height_weight)
+        if not all(float(w) >= 0.0 for w in weights):
+            raise ValueError(f"velocity_weight, action_weight, hold_weight and hold_height_weight must be "
+                             f">= 0, got {', '.join(map(str, weights))}")
+        self.hold = (float(hold_weight), float(hold_height_weight))   # reward="improved": hold_penalty
+        self._home = [0.0, 0.0, 0.0]
         self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight),   # reward="improved"
                             action=float(action_weight))
         self.model = compile_model(layout, world)
@@ -292,7 +296,8 @@ class QuadEnv:
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
                 "hover_authority": self.authority, "velocity_weight": self.weights["linear_velocity"],
-                "action_weight": self.weights["action"], "hold_weight": self.hold_weight}
+                "action_weight": self.weights["action"], "hold_weight": self.hold[0],
+                "hold_height_weight": self.hold[1]}
 
     # ---- saving and restoring an episode in flight (for interrupted training runs)
     def get_state(self):
@@ -342,7 +347,7 @@ class QuadEnv:
         mujoco.mj_resetData(self.model, d)
         d.qpos[0:3], d.qpos[3:7] = state["pos"], state["quat"] / np.linalg.norm(state["quat"])
         d.qvel[0:3], d.qvel[3:6] = state["vel"], state["angvel"]
-        self._home = state["pos"][:2].tolist()  # where hold_penalty measures from
+        self._home = state["pos"].tolist()      # where hold_penalty measures from
         if self.world:               # this episode's drone and air, drawn after the start
             self.world.reset(self)
         mujoco.mj_forward(self.model, d)
@@ -462,8 +467,8 @@ class QuadEnv:
                         yaw_rate=yaw_rate_penalty(angvel, w["angular_velocity"]))   # all of omega
         terms = improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev,
                                       self.weights)
-        if self.hold_weight:
-            terms["hold"] = hold_penalty(pos.tolist(), self._home, self.hold_weight)
+        if any(self.hold):
+            terms["hold"] = hold_penalty(pos.tolist(), self._home, *self.hold)
         return terms
 
     def reward_term_names(self):

@@ -114,6 +114,16 @@ EXPERIMENTS = {
                     "does the way the flow deck says the drone has come (flow_position), with a reward "
                     "for holding its start, keep it off walls and pillars in wind? (1500 episodes: what "
                     "the robust runs reached in their 15 minutes)"),
+    "robust-hold-0.3": (["--preset", "robust", "--obs-extras",
+                         "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position",
+                         "--hold-weight", "0.3", "--episodes", "1500"], (0, 1, 2),
+                        "robust-hold with its hold term three times as heavy: does the drone then stay "
+                        "where it was put?"),
+    "robust-hold-height": (["--preset", "robust", "--obs-extras",
+                            "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position",
+                            "--hold-weight", "0.1", "--hold-height-weight", "0.1", "--episodes", "1500"],
+                           (0, 1, 2), "robust-hold with its height held too: does a drone that may not "
+                                      "dive from its start stay off the floor when it is heavy and late?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }

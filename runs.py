@@ -88,6 +88,7 @@ RULES = {   # setting: (test of value v given every setting a, what it must be)
     "velocity_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "action_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "hold_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
+    "hold_height_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
     "eval_starts": (lambda v, a: v > 0, "must be > 0"),
     "eval_world_starts": (lambda v, a: v >= 0, "must be >= 0"),

@@ -1187,7 +1187,7 @@ def test_resume_without_a_checkpoint_gives_one_line(tmp_path, capsys):
     (["--obs-extras", "prev_action,nope"], "--obs-extras"), (["--seed", "-3"], "--seed"),
     (["--obs-extras", "flow_velocity,flow"], "give flow before it"),
     (["--action-weight", "-0.1"], "--action-weight"), (["--eval-world-starts", "-1"], "--eval-world-starts"),
-    (["--hold-weight", "-1"], "--hold-weight"), (["--obs-extras", "flow,flow_position"], "give flow_velocity before it"),
+    (["--hold-weight", "-1"], "--hold-weight"), (["--hold-height-weight", "-1"], "--hold-height-weight"), (["--obs-extras", "flow,flow_position"], "give flow_velocity before it"),
     (["--out", os.path.join(HERE, "env.py")], "is a file")])
 def test_bad_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
     out = ["--out", str(tmp_path / "x")] if "--out" not in flags else []
@@ -2469,9 +2469,16 @@ def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
     plain = base.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
     assert "hold" not in plain and {k: x for k, x in near.items() if k != "hold"} == plain
     assert held.reward_term_names() == base.reward_term_names() + ["hold"]
-    assert QuadEnv(**held.kwargs()).hold_weight == 0.1
-    with pytest.raises(ValueError, match="hold_weight"):
-        QuadEnv(hold_weight=-0.1)
+    assert QuadEnv(**held.kwargs()).hold == (0.1, 0.0)
+    both = QuadEnv(reward="improved", hold_weight=0.1, hold_height_weight=0.5)
+    both.reset(seed=0, options={"pos": [1.0, 2.0, 3.0]})
+    up = both.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.2]))
+    assert up["hold"] == pytest.approx(-0.1 * 0.25 - 0.5 * 0.04)       # 0.5 m over the floor, 0.2 m up
+    low = both.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.0, 2.0, 0.5]))
+    assert low["hold"] == pytest.approx(-0.5 * 4.0)                     # 2.5 m down, capped
+    for bad in ({"hold_weight": -0.1}, {"hold_height_weight": -1.0}):
+        with pytest.raises(ValueError, match="hold_height_weight must be >= 0"):
+            QuadEnv(**bad)
 
 
 def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys, monkeypatch):

@@ -49,6 +49,8 @@ SETTINGS = {
                      + ("reward improved: the weight of its |u|^2 penalty per decision (stay near hover)",),
     "hold_weight": (0.0, 0.0, "reward improved: the weight of its hold term, min(|p - p_start|^2, 4 m^2) "
                               "over the floor per decision (0: none)"),
+    "hold_height_weight": (0.0, 0.0, "reward improved: the same for the height, min((z - z_start)^2, "
+                                     "4 m^2) (0: none)"),
     "obs_extras": ("", "prev_action,range_delta",
                    f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
@@ -238,6 +240,7 @@ def make_env(cfg, world=None):
                             obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
                             hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
                             action_weight=cfg["action_weight"], hold_weight=cfg["hold_weight"],
+                            hold_height_weight=cfg["hold_height_weight"],
                             world=quadworld.World(ranges) if ranges else None)
 
 
