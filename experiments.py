@@ -43,6 +43,9 @@ ROBUST_FLOW = ["--preset", "robust", "--obs-extras", "prev_action,range_delta,ra
 # minibatch of 128 reaches 2000 episodes early)
 ROBUST_UNCAPPED = ROBUST_FLOW + ["--episodes", "10000"]
 ROBUST_BATCH_128 = ROBUST_FLOW + ["--batch-size", "128", "--episodes", "10000"]
+# ... with the flow deck's way from the start after its velocity, for the hold experiments
+ROBUST_POSITION = ["--preset", "robust", "--obs-extras",
+                   "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position"]
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -108,21 +111,15 @@ EXPERIMENTS = {
     "robust-fast-ramp": (["--preset", "robust", "--world-ramp", "500"], (0, 1, 2),
                          "does a world that widens over 500 episodes, not 1000, buy the policy more of "
                          "its 15 minutes at the full ranges?"),
-    "robust-hold": (["--preset", "robust", "--obs-extras",
-                     "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position",
-                     "--hold-weight", "0.1", "--episodes", "1500"], (0, 1, 2),
+    "robust-hold": (ROBUST_POSITION + ["--hold-weight", "0.1", "--episodes", "1500"], (0, 1, 2),
                     "does the way the flow deck says the drone has come (flow_position), with a reward "
                     "for holding its start, keep it off walls and pillars in wind? (1500 episodes: what "
                     "the robust runs reached in their 15 minutes)"),
-    "robust-hold-0.3": (["--preset", "robust", "--obs-extras",
-                         "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position",
-                         "--hold-weight", "0.3", "--episodes", "1500"], (0, 1, 2),
+    "robust-hold-0.3": (ROBUST_POSITION + ["--hold-weight", "0.3", "--episodes", "1500"], (0, 1, 2),
                         "robust-hold with its hold term three times as heavy: does the drone then stay "
                         "where it was put?"),
-    "robust-hold-height": (["--preset", "robust", "--obs-extras",
-                            "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position",
-                            "--hold-weight", "0.1", "--hold-height-weight", "0.1", "--episodes", "1500"],
-                           (0, 1, 2), "robust-hold with its height held too: does a drone that may not "
+    "robust-hold-height": (ROBUST_POSITION + ["--hold-weight", "0.1", "--hold-height-weight", "0.1",
+                                              "--episodes", "1500"], (0, 1, 2), "robust-hold with its height held too: does a drone that may not "
                                       "dive from its start stay off the floor when it is heavy and late?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
