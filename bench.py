@@ -224,8 +224,11 @@ def policy_decisions(results="results/improved.json"):
 def test_suite_s():
     """Seconds of python -m pytest -q test_all.py, as a whole."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "pytest", "-q", "test_all.py"], cwd=HERE, check=True,
-                   stdout=subprocess.DEVNULL)
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "test_all.py"], cwd=HERE,
+                          stdout=subprocess.DEVNULL)
+    if done.returncode != 0:   # a time of a failing suite is no number to keep
+        runs.fail(f"--tests: python -m pytest -q test_all.py failed (status {done.returncode}): "
+                  "run it to see why; nothing written")
     return time.perf_counter() - t0
 
 
@@ -287,7 +290,10 @@ def main(argv=None):
     if args.steps < 1:
         print("bench.py: error: argument --steps: must be >= 1", file=sys.stderr)
         return 2
-    r = measure(args.steps, args.tests)
+    try:
+        r = measure(args.steps, args.tests)
+    except runs.BadInput as error:
+        return runs.report_bad_input("bench.py", error)
     width = max(len(what) for what, _, _ in r["rows"]) + 2
     for what, t, ratio in r["rows"]:
         print(f"{what:<{width}}{t:>28}  {ratio}")

@@ -111,7 +111,7 @@ EXPERIMENTS = {
     "robust-fast-ramp": (["--preset", "robust", "--world-ramp", "500"], (0, 1, 2),
                          "does a world that widens over 500 episodes, not 1000, buy the policy more of "
                          "its 15 minutes at the full ranges?"),
-    "robust-hold": (ROBUST_POSITION + ["--hold-weight", "0.1", "--episodes", "1500"], (0, 1, 2),
+    "robust-hold": (ROBUST_POSITION + ["--hold-weight", "0.1", "--episodes", "1500"], (0, 1, 2, 3, 4),
                     "does the way the flow deck says the drone has come (flow_position), with a reward "
                     "for holding its start, keep it off walls and pillars in wind? (1500 episodes: what "
                     "the robust runs reached in their 15 minutes)"),

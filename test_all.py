@@ -649,6 +649,13 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
             DDPG.load(str(tmp_path / p))
 
 
+def test_bench_keeps_no_suite_time_of_a_failing_suite(monkeypatch):
+    import bench
+    monkeypatch.setattr(bench.subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 1))
+    with pytest.raises(runs.BadInput, match="failed .status 1.*nothing written"):
+        bench.test_suite_s()
+
+
 def test_the_column_major_code_bench_py_times_against_learns_the_same_function():
     import bench
     old = bench.ddpg_at(bench.COLUMN_MAJOR)
