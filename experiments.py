@@ -121,6 +121,11 @@ EXPERIMENTS = {
     "robust-hold-height": (ROBUST_POSITION + ["--hold-weight", "0.1", "--hold-height-weight", "0.1",
                                               "--episodes", "1500"], (0, 1, 2), "robust-hold with its height held too: does a drone that may not "
                                       "dive from its start stay off the floor when it is heavy and late?"),
+    "robust-hold-climb": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate,flow,"
+                           "flow_velocity,flow_position,flow_climb", "--hold-weight", "0.1",
+                           "--hold-height-weight", "0.1", "--episodes", "1500"], (0, 1, 2),
+                          "robust-hold-height with the height it holds in sight: the flow deck's climb since "
+                          "the start (flow_climb). Does a drone that sees how far it sank find its trim?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }

@@ -45,6 +45,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
                    "1500 episodes",
     "robust-hold-0.3": "robust-hold, its hold term three times as heavy (0.3)",
     "robust-hold-height": "robust-hold, its start's height held too (0.1 per m^2)",
+    "robust-hold-climb": "robust-hold-height, with the flow deck's climb since the start as an input",
     "robust-world-starts-30": "the robust preset, its policy kept on 30 starts in its world, not 10",
     "robust-no-pillars": "the robust preset without pillars in training",
     "robust-batch-128": "the robust preset with a minibatch of 128",

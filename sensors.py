@@ -1,7 +1,7 @@
 """The real room's extra inputs, past the improved preset's memory: the optical-flow deck, the
-velocity over the floor it gives, the way it says the drone has come, and each rangefinder's
-smoothed rate (obs_extras "flow", "flow_velocity", "flow_position", "range_rate"; the robust
-preset has all but flow_position).
+velocity over the floor it gives, the way and the climb it says the drone has made since its
+start, and each rangefinder's smoothed rate (obs_extras "flow", "flow_velocity", "flow_position",
+"flow_climb", "range_rate"; the robust preset has all but flow_position and flow_climb).
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
 observation and when it saves or restores an episode, and nowhere else; env.py never imports
@@ -12,7 +12,7 @@ import math
 
 import env as quadenv
 
-NAMES = ("range_rate", "flow", "flow_velocity", "flow_position")
+NAMES = ("range_rate", "flow", "flow_velocity", "flow_position", "flow_climb")
 RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
 HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
 
@@ -75,7 +75,8 @@ class Sensors:
 
     def __init__(self, obs_extras):
         extras = list(obs_extras)
-        for name, needs in (("flow_velocity", "flow"), ("flow_position", "flow_velocity")):
+        for name, needs in (("flow_velocity", "flow"), ("flow_position", "flow_velocity"),
+                            ("flow_climb", "flow")):
             if name in extras and needs not in extras[:extras.index(name)]:
                 raise ValueError(f"obs_extras {name} reads {needs}: give {needs} before it")
         self.names = tuple(e for e in extras if e in NAMES)
@@ -88,16 +89,18 @@ class Sensors:
         d = env.data   # views made once (they follow every step): the body's R, qpos, qvel
         self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
         self.n = n
-        self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2}
+        self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2,
+                      "flow_climb": 1}
         far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
         self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
                        "flow": ([-FLOW_MAX_RATE, -FLOW_MAX_RATE, 0.0, 0.0],
                                 [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
                        "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2),
-                       "flow_position": ([-far] * 2, [far] * 2)}
+                       "flow_position": ([-far] * 2, [far] * 2),
+                       "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1])}
         self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
-                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0]}
+                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0]}
         self.reset()
 
     def reset(self):
@@ -106,6 +109,7 @@ class Sensors:
         self.flow = None               # the flow deck's first reading is its own
         self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
         self.pos = [0.0, 0.0]          # flow_position: at the start
+        self.z0, self.climb = None, 0.0  # flow_climb: no height seen yet
 
     def block(self, name, env, delta, imu):
         """One block of the observation, a list; delta (n floats): each range's change since the
@@ -126,6 +130,12 @@ class Sensors:
             else:                                      # blind: no motion seen, only the leak
                 self.pos = [self.keep_pos * p for p in self.pos]
             return heading_frame(self.pos, R)
+        if name == "flow_climb":                       # the deck's height above the floor, less its
+            if self.seen[3]:                           # first valid one: held while blind
+                z = self.seen[2] * float(self.R[8])    # along the camera's axis -> vertical
+                self.z0 = z if self.z0 is None else self.z0
+                self.climb = z - self.z0
+            return [self.climb]
         keep, dt = self.keep, self.dt                  # "range_rate": m/s, low-passed, so that
         self.rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self.rate, delta)]  # noise averages out
         return self.rate
@@ -143,11 +153,11 @@ class Sensors:
     def get_state(self):
         """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
         return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
-                "flow_position": self.pos}
+                "flow_position": self.pos, "flow_climb": [self.z0, self.climb]}
 
     def set_state(self, state):
         self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
-        self.pos = state["flow_position"]
+        self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
 
 
 def make_env(**kwargs):

@@ -2465,6 +2465,20 @@ def test_the_flow_position_block_integrates_the_flow_velocity_block_and_only_lea
         assert obs[-5] == 0.0 and list(obs[-2:]) == [0.0, 0.0]       # blind: nothing seen, nothing moved
 
 
+def test_the_flow_climb_block_is_the_decks_height_above_the_floor_less_its_first_and_held_while_blind():
+    with pytest.raises(ValueError, match="give flow before it"):
+        sensors.make_env(obs_extras=["flow_climb"])
+    e = sensors.make_env(obs_extras=["flow", "flow_climb"])
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0, 0, 0.5], "angvel": [0.3, 0, 0]})
+    first = obs[-3] * obs[8]                           # its first reading's height, made vertical by R_22
+    for _ in range(8):
+        assert obs[-2] == 1.0 and obs[-1] == pytest.approx(obs[-3] * obs[8] - first, abs=1e-12)
+        obs = e.step(np.full(4, 0.34))[0]
+    assert obs[-1] > 0.05                               # it climbed at 0.5 m/s
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 5.0], **STILL})   # beyond the ranger's 4 m
+    assert obs[-2] == 0.0 and obs[-1] == 0.0            # nothing seen: nothing climbed
+
+
 def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
     base, held = QuadEnv(reward="improved"), QuadEnv(reward="improved", hold_weight=0.1)
     for e in (base, held):
@@ -2587,7 +2601,8 @@ def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_afte
     def make():
         return varied(quadworld.WORLDS["real-room"], reward="improved", action="hover", action_repeat=2,
                       obs_extras=["prev_action", "range_delta", "range_rate", "flow", "flow_velocity",
-                                  "flow_position"], hover_authority=0.25, hold_weight=0.1)
+                                  "flow_position", "flow_climb"], hover_authority=0.25, hold_weight=0.1,
+                      hold_height_weight=0.1)
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)
     for _ in range(20):
