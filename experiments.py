@@ -46,6 +46,7 @@ ROBUST_BATCH_128 = ROBUST_FLOW + ["--batch-size", "128", "--episodes", "10000"]
 # ... with the flow deck's way from the start after its velocity, for the hold experiments
 ROBUST_POSITION = ["--preset", "robust", "--obs-extras",
                    "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position"]
+HOLD_HEIGHT = ["--hold-weight", "0.1", "--hold-height-weight", "0.1", "--episodes", "1500"]
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -118,12 +119,11 @@ EXPERIMENTS = {
     "robust-hold-0.3": (ROBUST_POSITION + ["--hold-weight", "0.3", "--episodes", "1500"], (0, 1, 2),
                         "robust-hold with its hold term three times as heavy: does the drone then stay "
                         "where it was put?"),
-    "robust-hold-height": (ROBUST_POSITION + ["--hold-weight", "0.1", "--hold-height-weight", "0.1",
-                                              "--episodes", "1500"], (0, 1, 2), "robust-hold with its height held too: does a drone that may not "
-                                      "dive from its start stay off the floor when it is heavy and late?"),
-    "robust-hold-climb": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate,flow,"
-                           "flow_velocity,flow_position,flow_climb", "--hold-weight", "0.1",
-                           "--hold-height-weight", "0.1", "--episodes", "1500"], (0, 1, 2),
+    "robust-hold-height": (ROBUST_POSITION + HOLD_HEIGHT, (0, 1, 2),
+                           "robust-hold with its height held too: does a drone that may not dive from its "
+                           "start stay off the floor when it is heavy and late?"),
+    "robust-hold-climb": (["--preset", "robust", "--obs-extras", ROBUST_POSITION[-1] + ",flow_climb"]
+                          + HOLD_HEIGHT, (0, 1, 2),
                           "robust-hold-height with the height it holds in sight: the flow deck's climb since "
                           "the start (flow_climb). Does a drone that sees how far it sank find its trim?"),
     "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
