@@ -62,7 +62,7 @@ def physics_us(number=2000):
 
 def env_physics_us(e, raw=False):
     """Microseconds per decision of env.step's physics alone (QuadEnv._advance: mj_step2 and
-    mj_step1 action_repeat times, then _sense_acceleration), or with raw=True
+    mj_step1 action_repeat times, then mj_forwardSkip for the accelerometer), or with raw=True
     of as many bare mj_step, in the states the environment visits under uniform random actions
     from its own starts, resets included."""
     rng = np.random.default_rng(0)
@@ -75,7 +75,7 @@ def env_physics_us(e, raw=False):
 
     def own_step():
         ok = all(e._advance() for _ in range(e.action_repeat))
-        e._sense_acceleration()         # as step() does once a decision
+        mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)   # as step() does once a decision
         return ok
     advance = (lambda: all(bare_step() for _ in range(e.action_repeat))) if raw else own_step
     for a in rng.uniform(e.action_space.low, e.action_space.high, (n, e.act_dim)):

@@ -57,7 +57,6 @@ IMPROVED_WEIGHTS = {
     "action_change": 0.1,      # x |u - u_prev|^2: no bang-bang
 }
 HOVER_AUTHORITY = 0.15         # action="hover": rotor = 0.34 + 0.15 u, u in [-1, 1] (default)
-HOLD_CAP = 4.0                 # m^2: each part of the hold term stops growing 2 m from the start
 # reward="paper-velocity": eq. (10) minus V.C's "penalty on the basis of linear and angular
 # velocities" alone; at weights of 1, sqrt(14) m/s or rad/s costs what eq. (8) pays (+14)
 VELOCITY_WEIGHTS = {"linear_velocity": 1.0, "angular_velocity": 1.0}   # x |v|^2, x |omega|^2
@@ -103,13 +102,6 @@ def angular_velocity_penalty(angvel, w):
 def linear_velocity_penalty(vel, w):
     """V.C: penalise speed (m/s): a calm hover, not a wanderer."""
     return -w * (vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2)
-
-
-def hold_penalty(pos, home, w, w_height):
-    """Stay where you were put: -w |p - p_start|^2 over the floor, -w_height (z - z_start)^2 (m),
-    each capped at HOLD_CAP so that a drone far from its start is never paid to end its episode."""
-    floor = -w * min((pos[0] - home[0]) ** 2 + (pos[1] - home[1]) ** 2, HOLD_CAP)
-    return floor - w_height * min((pos[2] - home[2]) ** 2, HOLD_CAP)
 
 
 def action_penalty(u, u_prev, w_size, w_change):
@@ -203,8 +195,7 @@ class QuadEnv:
                  collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
                  velocity_weight=IMPROVED_WEIGHTS["linear_velocity"],
-                 action_weight=IMPROVED_WEIGHTS["action"], hold_weight=0.0, hold_height_weight=0.0,
-                 sensors=None):
+                 action_weight=IMPROVED_WEIGHTS["action"], sensors=None):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -224,12 +215,8 @@ class QuadEnv:
         self.authority = float(hover_authority)     # action="hover": rotor = 0.34 + authority u
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
-        weights = (velocity_weight, action_weight, hold_weight, hold_height_weight)
-        if not all(float(w) >= 0.0 for w in weights):
-            raise ValueError(f"velocity_weight, action_weight, hold_weight and hold_height_weight must be "
-                             f">= 0, got {', '.join(map(str, weights))}")
-        self.hold = (float(hold_weight), float(hold_height_weight))   # reward="improved": hold_penalty
-        self._home = [0.0, 0.0, 0.0]
+        if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0):
+            raise ValueError(f"velocity_weight and action_weight must be >= 0, got {velocity_weight}, {action_weight}")
         self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight),   # reward="improved"
                             action=float(action_weight))
         self.model = compile_model(layout, world)
@@ -296,8 +283,7 @@ class QuadEnv:
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
                 "hover_authority": self.authority, "velocity_weight": self.weights["linear_velocity"],
-                "action_weight": self.weights["action"], "hold_weight": self.hold[0],
-                "hold_height_weight": self.hold[1]}
+                "action_weight": self.weights["action"]}
 
     # ---- saving and restoring an episode in flight (for interrupted training runs)
     def get_state(self):
@@ -305,7 +291,7 @@ class QuadEnv:
         physics = np.empty(mujoco.mj_stateSize(self.model, PHYSICS_STATE))
         mujoco.mj_getState(self.model, self.data, physics, PHYSICS_STATE)
         return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
-                "truth": self._truth, "u_prev": self._u_prev, "ranges_prev": self._seen_prev, "home": self._home,
+                "truth": self._truth, "u_prev": self._u_prev, "ranges_prev": self._seen_prev,
                 "world": self.world and self.world.get_state(),
                 "rng": None if self.np_random is None else self.np_random.bit_generator.state,
                 **(self.sensors.get_state() if self.sensors else {})}
@@ -317,7 +303,7 @@ class QuadEnv:
         mujoco.mj_setState(self.model, self.data, np.array(state["physics"]), PHYSICS_STATE)
         mujoco.mj_forward(self.model, self.data)
         self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
-        self._u_prev, self._seen_prev, self._home = state["u_prev"], state["ranges_prev"], state["home"]
+        self._u_prev, self._seen_prev = state["u_prev"], state["ranges_prev"]
         if self.sensors:
             self.sensors.set_state(state)
         self._last_info = dict(zip(("pos", "vel", "angvel"), self._kinematics()))
@@ -347,7 +333,6 @@ class QuadEnv:
         mujoco.mj_resetData(self.model, d)
         d.qpos[0:3], d.qpos[3:7] = state["pos"], state["quat"] / np.linalg.norm(state["quat"])
         d.qvel[0:3], d.qvel[3:6] = state["vel"], state["angvel"]
-        self._home = state["pos"].tolist()      # where hold_penalty measures from
         if self.world:               # this episode's drone and air, drawn after the start
             self.world.reset(self)
         mujoco.mj_forward(self.model, d)
@@ -385,8 +370,8 @@ class QuadEnv:
                 break
             if k < self.action_repeat - 1:
                 paper_reward += self._paper_reward_inside()   # a step inside the decision
-        if not unstable:
-            self._sense_acceleration()
+        if not unstable:   # the acceleration stage again, so that the accelerometer reads the state reached
+            mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
         self.t += 1
         # a diverged state is never returned: keep the last good reading
         obs = self._last_obs if unstable else self._observation(u)
@@ -401,8 +386,9 @@ class QuadEnv:
     def _advance(self):
         """One physics step, with contacts and sensors at the NEW state: mj_step computes them
         before it integrates (one step stale), so mj_step2 (actuation, acceleration, Euler step)
-        then mj_step1 (kinematics, contacts, rangefinders, gyro); the accelerometer waits for
-        _sense_acceleration, once per decision (in all, mj_step then mj_forward, one step's cost)."""
+        then mj_step1 (kinematics, contacts, rangefinders, gyro); the accelerometer waits for step's
+        mj_forwardSkip, once per decision (a step inside a decision needs none: the next mj_step2
+        recomputes that stage; in all, mj_step then mj_forward, one step's cost)."""
         m, d = self.model, self.data
         mujoco.mj_step2(m, d)
         mujoco.mj_step1(m, d)
@@ -410,11 +396,6 @@ class QuadEnv:
         # or absurd velocities (MuJoCo's own warning threshold is 1e10)
         v = self._qvel
         return bool(v.dot(v) < 1e12)  # False for NaN too
-
-    def _sense_acceleration(self):
-        """The acceleration stage again, so that the accelerometer reads the current state (a step
-        inside a decision needs none: the next mj_step2 recomputes this stage)."""
-        mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
 
     def _kinematics(self):
         """pos (3,) m and vel (3,) m/s in the world frame, angvel (3,) rad/s in the body frame:
@@ -456,7 +437,7 @@ class QuadEnv:
 
     def reward_terms(self, paper, collided, vel, angvel, u, u_prev, pos=None):
         """This environment's reward terms by name, from eq. (10)'s terms `paper`: eq. (7)-(9)
-        with this environment's crash penalty, or the improved set (pos (3,) for its hold term)."""
+        with this environment's crash penalty, or the improved set and the world's (pos (3,))."""
         if self.reward_kind == "paper":
             return dict(paper, collision=collision_reward(collided, self.collision_penalty))
         if self.reward_kind == "paper-velocity":
@@ -467,9 +448,7 @@ class QuadEnv:
                         yaw_rate=yaw_rate_penalty(angvel, w["angular_velocity"]))   # all of omega
         terms = improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev,
                                       self.weights)
-        if any(self.hold):
-            terms["hold"] = hold_penalty(pos.tolist(), self._home, *self.hold)
-        return terms
+        return self.world.reward_terms(terms, pos) if self.world else terms
 
     def reward_term_names(self):
         """The keys of info["reward_terms"], in order."""

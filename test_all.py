@@ -1697,6 +1697,21 @@ def test_world_draws_are_seeded_and_inside_their_ranges():
     assert len(set(draws)) == 30 and latencies == {0, 1}
 
 
+def test_a_world_varying_together_puts_every_variation_at_one_point_of_its_range():
+    ranges = quadworld.check_world(dict(quadworld.WORLDS["randomised"], together=1.0))
+    rng, points, latencies = np.random.default_rng(0), [], set()
+    for _ in range(40):
+        w = quadworld.sample_world(rng, ranges)
+        u = [np.hypot(*w["wind"]) / 5.0, w["gust_rms"] / 4.0, (w["mass"] - 0.75) / 0.5,
+             w["motor_lag"] / 0.06, w["noise"] / 3.0]
+        assert np.allclose(u, u[0]) and w["latency"] == (u[0] >= 0.5)   # by hand: u of each range
+        assert len(set(w["thrust"].tolist())) == 4      # each rotor's thrust still its own draw
+        points.append(u[0]), latencies.add(w["latency"])
+    assert min(points) < 0.1 and max(points) > 0.9 and latencies == {0, 1}
+    apart = quadworld.sample_world(np.random.default_rng(0), quadworld.check_world(quadworld.WORLDS["randomised"]))
+    assert not np.isclose(np.hypot(*apart["wind"]) / 5.0, apart["noise"] / 3.0)   # share 0: drawn apart
+
+
 @pytest.mark.parametrize("world, words", [({"breeze": 1.0}, "unknown world entry"),
                                           ({"mass": (1.2, 0.8)}, "low <= high"),
                                           ({"mass": 0.0}, "mass"), ({"latency": 0.5}, "integers"),
@@ -2480,9 +2495,11 @@ def test_the_flow_climb_block_is_the_decks_height_above_the_floor_less_its_first
 
 
 def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
-    base, held = QuadEnv(reward="improved"), QuadEnv(reward="improved", hold_weight=0.1)
-    for e in (base, held):
+    def env(hold=(0.0, 0.0)):
+        e = QuadEnv(reward="improved", world=quadworld.World({}, *hold))
         e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0]})
+        return e
+    base, held = env(), env((0.1, 0.0))
     paper, z = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0), [0.0] * 4
     near = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
     far = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([4.0, 2.0, 1.0]))
@@ -2490,16 +2507,14 @@ def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
     plain = base.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
     assert "hold" not in plain and {k: x for k, x in near.items() if k != "hold"} == plain
     assert held.reward_term_names() == base.reward_term_names() + ["hold"]
-    assert QuadEnv(**held.kwargs()).hold == (0.1, 0.0)
-    both = QuadEnv(reward="improved", hold_weight=0.1, hold_height_weight=0.5)
-    both.reset(seed=0, options={"pos": [1.0, 2.0, 3.0]})
+    both = env((0.1, 0.5))
     up = both.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.2]))
     assert up["hold"] == pytest.approx(-0.1 * 0.25 - 0.5 * 0.04)       # 0.5 m over the floor, 0.2 m up
     low = both.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.0, 2.0, 0.5]))
     assert low["hold"] == pytest.approx(-0.5 * 4.0)                     # 2.5 m down, capped
-    for bad in ({"hold_weight": -0.1}, {"hold_height_weight": -1.0}):
+    for bad in ((-0.1, 0.0), (0.0, -1.0)):
         with pytest.raises(ValueError, match="hold_height_weight must be >= 0"):
-            QuadEnv(**bad)
+            quadworld.World({}, *bad)
 
 
 def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys, monkeypatch):
@@ -2599,10 +2614,10 @@ def test_walls_move_with_the_room_and_leaving_it_is_a_crash():
 
 def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_after_a_resume():
     def make():
-        return varied(quadworld.WORLDS["real-room"], reward="improved", action="hover", action_repeat=2,
-                      obs_extras=["prev_action", "range_delta", "range_rate", "flow", "flow_velocity",
-                                  "flow_position", "flow_climb"], hover_authority=0.25, hold_weight=0.1,
-                      hold_height_weight=0.1)
+        return sensors.make_env(reward="improved", action="hover", action_repeat=2, hover_authority=0.25,
+                                obs_extras=["prev_action", "range_delta", "range_rate", "flow", "flow_velocity",
+                                            "flow_position", "flow_climb"],
+                                world=quadworld.World(quadworld.WORLDS["real-room"], 0.1, 0.1))
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)
     for _ in range(20):

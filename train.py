@@ -232,16 +232,17 @@ def stop_when_it_flies(validations, patience):
 
 # ---- what a config builds
 def make_env(cfg, world=None):
-    """The training environment a config describes (in the named world if given)."""
+    """The training environment a config describes (in the named world if given, for flights
+    that no one trains on: without the hold term)."""
     ranges = quadworld.WORLDS[cfg["world"] if world is None else world]
+    hold = (cfg["hold_weight"], cfg["hold_height_weight"]) if world is None else (0.0, 0.0)
     return sensors.make_env(reward=cfg["reward"], layout=cfg["layout"], max_steps=cfg["max_steps"],
                             collision_penalty=cfg["collision_penalty"],
                             action_repeat=cfg["action_repeat"], action=cfg["action"],
                             obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
                             hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
-                            action_weight=cfg["action_weight"], hold_weight=cfg["hold_weight"],
-                            hold_height_weight=cfg["hold_height_weight"],
-                            world=quadworld.World(ranges) if ranges else None)
+                            action_weight=cfg["action_weight"],
+                            world=quadworld.World(ranges, *hold) if ranges or any(hold) else None)
 
 
 def make_agent(cfg, env):

@@ -9,6 +9,7 @@ QuadEnv(world=World(ranges)) calls a world at these places and nowhere else:
   command(ctrl)     each decision: the rotor commands the motors receive now (latency)
   step(env)         each decision, before the physics: the gusts move on
   sense(truth, rng) each observation: what noisy sensors report
+  reward_terms(terms, pos) each decision, reward="improved": its terms and the hold term's
   get_state(), set_state(state, env): an episode in flight, for resumed training
 """
 import math
@@ -32,12 +33,14 @@ NOMINAL_WORLD = {
     "pillars": (0, 0),         # floor-to-ceiling pillars at random places, never on the start
     "pillar_radius": (0.15, 0.15),   # m, drawn for each pillar
     "room": (4.5, 4.5),        # m from the centre to each wall: 4.5 is the paper's 9 x 9 m room
+    "together": (0.0, 0.0),    # share of episodes whose drone and air vary as one (sample_world)
 }
 POSITIVE = ("mass", "thrust", "pillar_radius", "room")   # entries whose ranges start above 0
 START_CLEARANCE = 1.0   # m between the start and the surface of any pillar
 WALL_CLEARANCE = 0.3    # m between a pillar and a wall
 PARKED = 100.0          # m: where a pillar not drawn this episode waits, out of every ray's reach
 GUST_TIME = 2.0   # s, correlation time of the gusts' Ornstein-Uhlenbeck process
+HOLD_CAP = 4.0    # m^2: each part of the hold term stops growing 2 m from the start
 # Named worlds for train.py --world: the nominal room, and the ranges robust training draws from.
 WORLDS = {
     "nominal": {},
@@ -48,6 +51,7 @@ WORLDS = {
 WORLDS["real-room"] = dict(WORLDS["randomised"], pillars=(0, 8), pillar_radius=(0.1, 0.3), room=(3.0, 7.0))
 WORLDS["real-room-no-pillars"] = dict(WORLDS["real-room"], pillars=(0, 0))   # an ablation: no pillars
 WORLDS["real-room-more-pillars"] = dict(WORLDS["real-room"], pillars=(4, 12))   # more, never fewer than 4
+WORLDS["real-room-together"] = dict(WORLDS["real-room"], together=0.5)   # half the episodes calm or severe in all
 # One datasheet's worth of sensor noise, per reading. IMU: InvenSense MPU-6000/6050
 # product specification, at its 100 Hz filter setting: gyro total RMS noise 0.05 deg/s;
 # accelerometer noise density 400 ug/sqrt(Hz), so 4 mg RMS over 100 Hz. Biases: a flight
@@ -97,14 +101,18 @@ def scale_world(world, strength):
 
 
 def sample_world(rng, world):
-    """One episode's world, each value uniform in its range of `world` (see NOMINAL_WORLD)."""
-    draw = {k: rng.uniform(*world[k]) for k in ("wind", "gust", "mass", "motor_lag", "noise")}
-    heading = rng.uniform(-math.pi, math.pi)
+    """One episode's world, each value uniform in its range of `world` (see NOMINAL_WORLD). In a
+    share world["together"] of the episodes one draw u in [0, 1] places wind, gusts, mass, motor
+    lag, noise and latency each at the same point of its range: every one mild, or every one severe."""
+    u = rng.uniform() if world["together"][1] > 0 and rng.uniform() < rng.uniform(*world["together"]) else None
+    draw = {k: rng.uniform(*world[k]) if u is None else world[k][0] + u * (world[k][1] - world[k][0])
+            for k in ("wind", "gust", "mass", "motor_lag", "noise")}
+    heading, (low, high) = rng.uniform(-math.pi, math.pi), world["latency"]
     return {"wind": draw["wind"] * np.array([math.cos(heading), math.sin(heading)]),   # (2,) m/s
             "gust_rms": draw["gust"], "gust": draw["gust"] / math.sqrt(2) * rng.standard_normal(2),
             "mass": draw["mass"], "thrust": rng.uniform(*world["thrust"], 4),
             "motor_lag": draw["motor_lag"], "noise": draw["noise"],
-            "latency": int(rng.integers(world["latency"][0], world["latency"][1] + 1)),
+            "latency": int(rng.integers(low, high + 1)) if u is None else min(low + int(u * (high - low + 1)), high),
             "acc_bias": SENSOR_NOISE["acc_bias"] * rng.standard_normal(3),
             "gyro_bias": SENSOR_NOISE["gyro_bias"] * rng.standard_normal(3),
             "room": rng.uniform(*world["room"]),
@@ -134,6 +142,13 @@ def gust_step(gust, rms, dt, rng):
     return keep * gust + rms / math.sqrt(2) * math.sqrt(1 - keep ** 2) * rng.standard_normal(2)
 
 
+def hold_penalty(pos, home, w, w_height):
+    """Stay where you were put: -w |p - p_start|^2 over the floor, -w_height (z - z_start)^2 (m),
+    each capped at HOLD_CAP so that a drone far from its start is never paid to end its episode."""
+    floor = -w * min((pos[0] - home[0]) ** 2 + (pos[1] - home[1]) ** 2, HOLD_CAP)
+    return floor - w_height * min((pos[2] - home[2]) ** 2, HOLD_CAP)
+
+
 def noisy_readings(truth, w, rng):
     """The sensors' report of the true readings (15 + n,) at this episode's noise level
     k = w["noise"] (SENSOR_NOISE): the IMU with white noise and its bias; each range off
@@ -149,12 +164,17 @@ def noisy_readings(truth, w, rng):
 
 
 class World:
-    """The ranges each episode's drone and air are drawn from, and that episode's draw."""
+    """The ranges each episode's drone and air are drawn from, and that episode's draw; with a
+    hold weight, the improved reward's term for staying at the start (hold_penalty)."""
 
-    def __init__(self, ranges):
+    def __init__(self, ranges, hold_weight=0.0, hold_height_weight=0.0):
         self.ranges = check_world(ranges)   # {entry: (low, high)}, see NOMINAL_WORLD
         self.episode = None                 # this episode's draw (sample_world)
         self.pending = []                   # commands sent, not yet applied (latency)
+        if not (float(hold_weight) >= 0.0 and float(hold_height_weight) >= 0.0):
+            raise ValueError(f"hold_weight and hold_height_weight must be >= 0, got {hold_weight}, "
+                             f"{hold_height_weight}")
+        self.hold, self.home = (float(hold_weight), float(hold_height_weight)), [0.0, 0.0, 0.0]
 
     def compile(self, spec):
         """The model of spec, with what these ranges need: each rotor a first-order lag on its
@@ -195,6 +215,7 @@ class World:
 
     def reset(self, env):
         """Draw this episode's world (after the start state, from env's generator) into env."""
+        self.home = env.data.qpos[:3].tolist()    # where hold_penalty measures from
         self.episode = sample_world(env.np_random, self.ranges)
         self.episode["pillars"] = place_pillars(env.np_random, self.episode["pillar_radii"],
                                                 self.episode["room"], env.data.qpos[:2])
@@ -244,14 +265,18 @@ class World:
         """What the sensors report of the true readings (15 + n,)."""
         return noisy_readings(truth, self.episode, rng)
 
+    def reward_terms(self, terms, pos):
+        """The improved reward's terms (a dict), and with a hold weight its hold term at pos (3,)."""
+        return dict(terms, hold=hold_penalty(pos.tolist(), self.home, *self.hold)) if any(self.hold) else terms
+
     def get_state(self):
-        """This episode's draw and the commands in flight, JSON-serialisable."""
+        """This episode's draw, the commands in flight and the start, JSON-serialisable."""
         return {"episode": {k: np.asarray(v).tolist() for k, v in self.episode.items()},
-                "pending": self.pending}
+                "pending": self.pending, "home": self.home}
 
     def set_state(self, state, env):
         self.episode = {k: v if k == "pillars" else np.array(v) if isinstance(v, list) else v
                         for k, v in state["episode"].items()}
-        self.pending = state["pending"]
+        self.pending, self.home = state["pending"], state["home"]
         self.apply(env)
         env.half_width = self.episode["room"]
