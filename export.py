@@ -258,7 +258,9 @@ struct quad_memory {{
     float ranges_prev[QUAD_MEMORY_RANGES];  /* the ranges reported at the last decision, m */
     float rate[QUAD_MEMORY_RANGES];         /* range_rate: each range's low-passed rate, m/s */
     float flow_v[2];                        /* flow_velocity: the low-passed velocity, m/s */
-    int started;                            /* 0 until the first decision after a reset */
+    float pos[2];                           /* flow_position: the way since the start, world frame, m */
+    float z0, climb;                        /* flow_climb: the first valid height, the climb since, m */
+    int started, z0_seen;                   /* 0 until the first decision, the first valid height */
 }};
 
 void quad_memory_reset(struct quad_memory *m);
@@ -289,6 +291,23 @@ MEMORY_BLOCKS = {   # name: (its size, what it holds, the loop's body for the bl
                       "            m->flow_v[k] = RATE_KEEP * m->flow_v[k] + (1.0f - RATE_KEEP)\n"
                       "                           * ((k == 0 ? gyro[1] - flow[0] : -gyro[0] - flow[1]) * flow[2]);\n"
                       "        obs[{o} + k] = m->flow_v[k];"),
+    "flow_position": ("2", "m, the way since the start: flow_velocity turned into the world by R and "
+                           "integrated, leaking, then seen from the heading",
+                      "if (k == 0)   /* sensors.dead_reckon; blind: only the leak */\n"
+                      "            for (int j = 0; j < 2; j++)\n"
+                      "                m->pos[j] = POS_KEEP * m->pos[j] + (flow[3] != 0.0f ? DT * (R[3 * j] * m->flow_v[0]\n"
+                      "                            + R[3 * j + 1] * m->flow_v[1]) : 0.0f);\n"
+                      "        float yaw = atan2f(R[3], R[0]);   /* sensors.heading_frame */\n"
+                      "        obs[{o} + k] = k == 0 ? cosf(yaw) * m->pos[0] + sinf(yaw) * m->pos[1]\n"
+                      "                              : -sinf(yaw) * m->pos[0] + cosf(yaw) * m->pos[1];"),
+    "flow_climb": ("1", "m, the deck's height along its axis made vertical (x R_22), less its first valid "
+                        "one; held while blind",
+                   "if (flow[3] != 0.0f) {{\n"
+                   "            if (!m->z0_seen)\n"
+                   "                m->z0 = flow[2] * R[8], m->z0_seen = 1;\n"
+                   "            m->climb = flow[2] * R[8] - m->z0;\n"
+                   "        }}\n"
+                   "        obs[{o} + k] = m->climb;"),
 }
 
 
@@ -306,8 +325,11 @@ def memory_source_text(e):
              "m->ranges_prev[k] : 0.0f;" if {"range_delta", "range_rate"} & set(e.obs_extras) else "")
     command = ("a;   /* action rotor: a is the command */" if e.action_kind == "rotor" else
                "HOVER_COMMAND + AUTHORITY * fminf(fmaxf(a, -1.0f), 1.0f);   /* u in [-1, 1] */")
-    flow = ("\n    const float *gyro = base + 12, *flow = base + QUAD_MEMORY_PAPER_DIM;   /* as reported */"
-            if "flow_velocity" in e.obs_extras else "")
+    reads = {"R = base": {"flow_position", "flow_climb"}, "gyro = base + 12": {"flow_velocity"},
+             "flow = base + QUAD_MEMORY_PAPER_DIM": {"flow_velocity", "flow_position", "flow_climb"}}
+    used = [name for name, blocks in reads.items() if blocks & set(e.obs_extras)]   # as reported
+    flow = f"\n    const float *{', *'.join(used)};   /* R row-major, as reported */" if used else ""
+    unused = "" if "prev_action" in e.obs_extras else "\n    (void)prev_action;                     /* not an input of this policy */"
     keep = c_float(math.exp(-e.dt / sensors.RANGE_RATE_TIME))
     return f"""/* quad_memory.c: the memory inputs of quad_policy's observation, as env.py builds them
    (QuadEnv._observation and step), exported by export.py with quad_policy.c. */
@@ -319,6 +341,7 @@ def memory_source_text(e):
 #define AUTHORITY     {c_float(e.authority):<12}/* prev_action is (rotor - HOVER_COMMAND) / AUTHORITY */
 #define DT            {c_float(e.dt):<12}/* s per decision */
 #define RATE_KEEP     {keep:<12}/* range_rate's low pass: exp(-DT / {sensors.RANGE_RATE_TIME:g} s) */
+#define POS_KEEP      {c_float(math.exp(-e.dt / sensors.HOLD_TIME)):<12}/* flow_position's leak: exp(-DT / {sensors.HOLD_TIME:g} s) */
 
 void quad_memory_reset(struct quad_memory *m)
 {{
@@ -327,11 +350,13 @@ void quad_memory_reset(struct quad_memory *m)
         m->rate[k] = 0.0f;                  /* range_rate starts at rest */
     }}
     m->flow_v[0] = m->flow_v[1] = 0.0f;     /* and flow_velocity too */
-    m->started = 0;
+    m->pos[0] = m->pos[1] = 0.0f;           /* flow_position: at the start */
+    m->z0 = m->climb = 0.0f;                /* flow_climb: no height seen yet */
+    m->started = m->z0_seen = 0;
 }}
 
 /* A rotor's command for action a, clipped as env.QuadEnv.rotor_commands does, around hover */
-static float around_hover(float a)
+static inline float around_hover(float a)
 {{
     float rotor = {command}
 
@@ -342,7 +367,7 @@ static float around_hover(float a)
 void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BASE_DIM],
                          const float prev_action[QUAD_POLICY_ACT_DIM], float obs[QUAD_POLICY_OBS_DIM])
 {{
-    const float *ranges = base + 15;       /* after R (9), acceleration (3), angular velocity (3) */{flow}{delta}
+    const float *ranges = base + 15;       /* after R (9), acceleration (3), angular velocity (3) */{flow}{delta}{unused}
 
     for (int i = 0; i < QUAD_MEMORY_PAPER_DIM; i++)
         obs[i] = base[i];

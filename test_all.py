@@ -2132,7 +2132,8 @@ def c_memory(library, e):
 
     class QuadMemory(ctypes.Structure):
         _fields_ = [("ranges_prev", ctypes.c_float * n), ("rate", ctypes.c_float * n),
-                    ("flow_v", ctypes.c_float * 2), ("started", ctypes.c_int)]
+                    ("flow_v", ctypes.c_float * 2), ("pos", ctypes.c_float * 2), ("z0", ctypes.c_float),
+                    ("climb", ctypes.c_float), ("started", ctypes.c_int), ("z0_seen", ctypes.c_int)]
     m, lib = QuadMemory(), ctypes.CDLL(library)
     lib.quad_memory_reset.argtypes, lib.quad_memory_observe.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
 
@@ -2252,6 +2253,44 @@ def test_quad_policy_memory_in_c_builds_the_observation_as_env_py_does_over_real
             built_obs = [observe(obs[0], None)] + [observe(o, a) for o, a in zip(obs[1:], actions[:-1])]
             gap = np.abs(np.array(built_obs) - obs).max(axis=0)                    # (S,)
             assert gap.max() < 1e-5, f"{name}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
+
+
+def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seeing(tmp_path):
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+    import export
+    every = ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb"]
+    e = sensors.make_env(reward="improved", action="hover", action_repeat=2, obs_extras=every)
+    agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0, obs_scale=e.obs_scale())
+    agent.env_kwargs = e.kwargs()
+    agent.save(str(tmp_path / "every.npz"))
+    agent, e = export.load_agent(str(tmp_path / "every.npz"))
+    files = export.write_export(agent, e, str(tmp_path / "every.npz"), str(tmp_path / "c"))
+    reset, observe = c_memory(compile_or_fail([f for f in files if f.endswith(".c")], tmp_path / "lib.so"), e)
+    rng, blind = np.random.default_rng(0), 0
+    for seed, start in ((0, {"init": "test"}), (1, {"init": "test"}), (2, {"pos": [1.0, -1.0, 4.4], **STILL})):
+        obs, _ = e.reset(seed=seed, options=start)                # the last starts above the ranger's 4 m
+        seen, sent = [obs], []
+        for t in range(150):
+            sent.append(np.full(4, -0.3) if seed == 2 and t < 40 else rng.uniform(-0.4, 0.4, 4))   # it sinks
+            obs, _, terminated, truncated, _ = e.step(sent[-1])
+            if terminated or truncated:
+                break
+            seen.append(obs)
+        reset()
+        built = [observe(seen[0], None)] + [observe(o, a) for o, a in zip(seen[1:], sent)]
+        gap = np.abs(np.array(built) - np.array(seen)).max(axis=0)                    # (S,)
+        assert gap.max() < 1e-5, f"input {gap.argmax()} is {gap.max():.2g} away from env.py"
+        blind += int(sum(o[-4] == 0.0 for o in seen))              # the flow deck's valid flag
+        assert np.ptp([o[-3:-1] for o in seen]) > 0.05 and np.ptp([o[-1] for o in seen]) > 0.05  # it moved
+    assert blind > 0                                                # and some readings were blind
+    for extras in (["flow", "flow_climb"], ["range_delta"]):          # what each block reads, alone
+        e = sensors.make_env(reward="improved", action="hover", obs_extras=extras)
+        agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0)
+        agent.env_kwargs = e.kwargs()
+        agent.save(str(tmp_path / "alone.npz"))
+        files = export.write_export(agent, e, str(tmp_path / "alone.npz"), str(tmp_path / extras[-1]))
+        compile_or_fail([f for f in files if f.endswith(".c")], tmp_path / f"{extras[-1]}.so")
 
 
 def test_export_of_a_missing_checkpoint_or_to_an_unwritable_folder_is_one_line_and_status_2(tmp_path, capsys):
