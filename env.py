@@ -44,6 +44,7 @@ ACC_RANGE = 16 * 9.81                 # m/s^2
 GYRO_RANGE = math.radians(2000.0)     # rad/s
 IMU_LIMITS = np.array([ACC_RANGE] * 3 + [GYRO_RANGE] * 3)
 IMU_FULL_SCALE = IMU_LIMITS.tolist()  # the same, as the floats each step clips with
+UNIT = [1.0] * 4                      # action="hover": each u is clipped to [-1, 1]
 
 # ---- past the paper (V.C, VI): weights of the improved reward, per decision
 IMPROVED_WEIGHTS = {
@@ -128,6 +129,11 @@ def improved_reward_terms(paper, collided, penalty, vel, angvel, u, u_prev, w=IM
 def clip(x, lo, hi):
     """x (a Python float) limited to [lo, hi]; cheaper than min(max(x, lo), hi) and numpy."""
     return lo if x < lo else hi if x > hi else x
+
+
+def saturate(values, limits):
+    """Each of values (floats) limited to +-its limit (floats): clip() for a list, in one pass."""
+    return [-lim if x < -lim else lim if x > lim else x for x, lim in zip(values, limits)]
 
 
 def euler_zyx(R):
@@ -231,9 +237,10 @@ class QuadEnv:
         assert (self._gyro == self._acc + 3 and self._ranges[0] == self._acc + 6
                 and np.all(np.diff(self._ranges) == 1)), "quad.xml sensor order changed"
         # views into MjData, made once (they follow every step): the body's R, the sensors,
-        # the free joint's position and velocity, the rotor commands
+        # the free joint's position and velocity (and their parts), the rotor commands
         self._R, self._sensors = self.data.xmat[self._body], self.data.sensordata[self._acc:]
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+        self._pos, self._vel, self._angvel = self._qpos[0:3], self._qvel[0:3], self._qvel[3:6]
         self.act_dim = self.model.nu                                           # 4
         self.sensors = sensors
         if sensors:
@@ -264,7 +271,7 @@ class QuadEnv:
     def rotor_commands(self, a):
         """The agent's action, 4 Python floats -> rotor commands [4 floats] in [0, 1]."""
         if self.action_kind == "hover":   # within [0, 1], since authority <= 0.34
-            return [HOVER_COMMAND + self.authority * clip(x, -1.0, 1.0) for x in a]
+            return [HOVER_COMMAND + self.authority * x for x in saturate(a, UNIT)]
         return [clip(x, 0.0, 1.0) for x in a]
 
     def obs_scale(self):
@@ -365,7 +372,7 @@ class QuadEnv:
         paper_reward = 0.0   # eq. (10) summed over the 0.01 s steps of this decision
         for k in range(self.action_repeat):
             unstable = not self._advance()
-            collided = unstable or self.data.ncon > 0 or not inside_room(self._qpos, self.half_width)
+            collided = unstable or self.data.ncon > 0 or not inside_room(self._pos.tolist(), self.half_width)
             if collided:
                 break
             if k < self.action_repeat - 1:
@@ -399,15 +406,14 @@ class QuadEnv:
 
     def _kinematics(self):
         """pos (3,) m and vel (3,) m/s in the world frame, angvel (3,) rad/s in the body frame:
-        copies of the current state (qvel copied once, its two halves views of the copy)."""
-        qvel = self._qvel.copy()
-        return self._qpos[0:3].copy(), qvel[0:3], qvel[3:6]
+        copies of the current state."""
+        return self._pos.copy(), self._vel.copy(), self._angvel.copy()
 
     def _paper_reward_inside(self):
         """eq. (10) of a physics step inside a decision (no contact there): info["paper_reward"],
         the yardstick of every controller whatever reward it trains on, sums these."""
         roll, pitch, _ = euler_zyx(self._R.tolist())
-        return orientation_reward(roll, pitch) + range_reward(readings_to_ranges(self._sensors[6:].tolist()))
+        return orientation_reward(roll, pitch) + range_reward(readings_to_ranges(self._sensors.tolist()[6:]))
 
     def _read(self):
         """The true readings of the current state: R (9, row-major), alpha (3), omega (3),
@@ -422,7 +428,7 @@ class QuadEnv:
         self._truth = self._read()                                     # what the reward sees
         reported = self._truth if self.world is None else \
             self.world.sense(np.array(self._truth), self.np_random).tolist()   # what the sensors say
-        imu = [clip(x, -lim, lim) for x, lim in zip(reported[9:15], IMU_FULL_SCALE)]   # saturation
+        imu = saturate(reported[9:15], IMU_FULL_SCALE)                  # the IMU's full scale
         ranges = reported[15:]
         obs = reported[:9] + imu + ranges
         if self.obs_extras:     # memory after the 29 (the paper has none); sensors.py's blocks
@@ -432,7 +438,7 @@ class QuadEnv:
             for e in self.obs_extras:
                 obs += own[e] if e in own else self.sensors.block(e, self, delta, imu)
         self._seen_prev = ranges
-        self._last_obs = np.array(obs)  # kept so that a diverged step can report the last finite reading
+        self._last_obs = np.array(obs, dtype=np.float64)  # kept so that a diverged step can report the last finite reading
         return self._last_obs
 
     def reward_terms(self, paper, collided, vel, angvel, u, u_prev, pos=None):
