@@ -37,16 +37,24 @@ IMPROVED = ["--preset", "improved"]
 # policy of the run, kept until 4 more checks have not beaten it, its confirmation at the bar's
 # share of the wall starts (27 of 30)
 EARLIER_STOP = IMPROVED + ["--stop-after", "5", "--confirm-wall-share", "0.9"]
-# the robust preset before its flow_velocity input, which the real-room ablations were measured on
-ROBUST_FLOW = ["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate,flow"]
-# ... with its 2000-episode cap lifted, so that its 15 minutes bind (the cheaper update of a
-# minibatch of 128 reaches 2000 episodes early)
-ROBUST_UNCAPPED = ROBUST_FLOW + ["--episodes", "10000"]
-ROBUST_BATCH_128 = ROBUST_FLOW + ["--batch-size", "128", "--episodes", "10000"]
-# ... with the flow deck's way from the start after its velocity, for the hold experiments
-ROBUST_POSITION = ["--preset", "robust", "--obs-extras",
-                   "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position"]
-HOLD_HEIGHT = ["--hold-weight", "0.1", "--hold-height-weight", "0.1", "--episodes", "1500"]
+# the robust preset as it was before its hold term, which every real-room experiment below but
+# "robust" ran on: the flow deck and its velocity, the real room drawn a variation at a time,
+# no hold term, 2000 episodes
+EARLIER_ROBUST = {"world": "real-room", "obs_extras": "prev_action,range_delta,range_rate,flow,flow_velocity",
+                  "hold_weight": "0", "hold_height_weight": "0", "episodes": "2000"}
+
+
+def earlier_robust(**changes):
+    """train.py flags: the robust preset with EARLIER_ROBUST's settings, and these changes to them."""
+    flags = ["--preset", "robust"]
+    for name, value in dict(EARLIER_ROBUST, **changes).items():
+        flags += ["--" + name.replace("_", "-"), value]
+    return flags
+
+
+FLOW = "prev_action,range_delta,range_rate,flow"   # the inputs before the flow deck's velocity, which
+                                                    # the real-room ablations were measured on
+POSITION = FLOW + ",flow_velocity,flow_position"    # ... and after it the way from the start
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -64,7 +72,16 @@ EXPERIMENTS = {
                      "the improved preset's earlier stop rule: the best policy, kept until 4 more checks "
                      "have not beaten it, confirmed at the bar's 27 of 30 wall starts"),
     "robust": (["--preset", "robust"], (0, 1, 2),
-               "the improved preset in a randomised world, the flow deck and its velocity among its inputs"),
+               "the improved preset in the real room, drone and air varying together in half its episodes, "
+               "the flow deck, its velocity, way and climb among its inputs, a reward for holding the start"),
+    "robust-blind": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
+                     "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
+                     "still holds the start)"),
+    "robust-empty-rooms": (["--preset", "robust", "--world", "real-room-together-no-pillars"], (0, 1),
+                           "does the robust preset need pillars in training?"),
+    "robust-before-hold": (earlier_robust(), (0, 1, 2),
+                           "the robust preset before its hold term: the flow deck and its velocity among its "
+                           "inputs, the real room a variation at a time, 2000 episodes"),
     "paper-reward": (EARLIER_STOP + ["--reward", "paper", "--collision-penalty", "5000"], (0, 1),
                      "what if the reward is eq. (10), yaw left out?"),
     "100hz": (EARLIER_STOP + ["--action-repeat", "1"], (0, 1), "why 50 Hz decisions?"),
@@ -88,45 +105,47 @@ EXPERIMENTS = {
                   "VI: does the paper's failure survive ten million decisions?"),
     # the real room: what the flow deck, its velocity, pillars in training (the robust preset has
     # them all) and Table I's minibatch buy in its 15 minutes
-    "robust-no-flow": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
+    "robust-no-flow": (earlier_robust(obs_extras="prev_action,range_delta,range_rate"), (0, 1),
                        "does the robust preset need its flow deck?"),
-    "robust-no-flow-velocity": (ROBUST_FLOW, (0, 1, 2),
+    "robust-no-flow-velocity": (earlier_robust(obs_extras=FLOW), (0, 1, 2),
                                 "does the robust preset need the velocity its flow deck gives? (the "
                                 "robust preset as the ablations below ran)"),
-    "robust-no-pillars": (ROBUST_FLOW + ["--world", "real-room-no-pillars"], (0, 1),
+    "robust-no-pillars": (earlier_robust(obs_extras=FLOW, world="real-room-no-pillars"), (0, 1),
                           "does the robust preset need pillars in training?"),
-    "robust-batch-128": (ROBUST_BATCH_128, (0, 1),
+    "robust-batch-128": (earlier_robust(obs_extras=FLOW, batch_size="128", episodes="10000"), (0, 1),
                          "does Table I's minibatch of 128 buy the real room more in its 15 minutes?"),
-    "robust-batch-128-more-pillars": (ROBUST_BATCH_128 + ["--world", "real-room-more-pillars"], (0, 1),
+    "robust-batch-128-more-pillars": (earlier_robust(obs_extras=FLOW, batch_size="128", episodes="10000",
+                                                     world="real-room-more-pillars"), (0, 1),
                                       "with the minibatch of 128, do 4 to 12 pillars in training buy pillar flying?"),
-    "robust-uncapped": (ROBUST_UNCAPPED, (0, 1),
+    "robust-uncapped": (earlier_robust(obs_extras=FLOW, episodes="10000"), (0, 1),
                         "does the robust preset stop at its 2000 episodes still learning? its 15 minutes bind"),
-    "robust-velocity-0.3": (ROBUST_FLOW + ["--velocity-weight", "0.3"], (0, 1),
+    "robust-velocity-0.3": (earlier_robust(obs_extras=FLOW, velocity_weight="0.3"), (0, 1),
                             "does a penalty on the speed squared three times the improved reward's teach the robust preset to hold still?"),
-    "robust-world-starts-30": (["--preset", "robust", "--eval-world-starts", "30"], (0, 1, 2),
+    "robust-world-starts-30": (earlier_robust(eval_world_starts="30"), (0, 1, 2),
                                "does a policy kept on 30 starts in the varied world, not 10, pass more "
                                "of the real room?"),
-    "robust-action-weight-0": (["--preset", "robust", "--action-weight", "0"], (0, 1, 2),
+    "robust-action-weight-0": (earlier_robust(action_weight="0"), (0, 1, 2),
                                "does the penalty on |u|^2, which pulls every drone to the nominal hover "
                                "command, keep a light drone from trimming its thrust down?"),
-    "robust-fast-ramp": (["--preset", "robust", "--world-ramp", "500"], (0, 1, 2),
+    "robust-fast-ramp": (earlier_robust(world_ramp="500"), (0, 1, 2),
                          "does a world that widens over 500 episodes, not 1000, buy the policy more of "
                          "its 15 minutes at the full ranges?"),
-    "robust-hold": (ROBUST_POSITION + ["--hold-weight", "0.1", "--episodes", "1500"], (0, 1, 2, 3, 4),
+    "robust-hold": (earlier_robust(obs_extras=POSITION, hold_weight="0.1", episodes="1500"), (0, 1, 2, 3, 4),
                     "does the way the flow deck says the drone has come (flow_position), with a reward "
                     "for holding its start, keep it off walls and pillars in wind? (1500 episodes: what "
                     "the robust runs reached in their 15 minutes)"),
-    "robust-hold-0.3": (ROBUST_POSITION + ["--hold-weight", "0.3", "--episodes", "1500"], (0, 1, 2),
+    "robust-hold-0.3": (earlier_robust(obs_extras=POSITION, hold_weight="0.3", episodes="1500"), (0, 1, 2),
                         "robust-hold with its hold term three times as heavy: does the drone then stay "
                         "where it was put?"),
-    "robust-hold-height": (ROBUST_POSITION + HOLD_HEIGHT, (0, 1, 2),
+    "robust-hold-height": (earlier_robust(obs_extras=POSITION, hold_weight="0.1", hold_height_weight="0.1",
+                                          episodes="1500"), (0, 1, 2),
                            "robust-hold with its height held too: does a drone that may not dive from its "
                            "start stay off the floor when it is heavy and late?"),
-    "robust-hold-climb": (["--preset", "robust", "--obs-extras", ROBUST_POSITION[-1] + ",flow_climb"]
-                          + HOLD_HEIGHT, (0, 1, 2),
+    "robust-hold-climb": (earlier_robust(obs_extras=POSITION + ",flow_climb", hold_weight="0.1",
+                                         hold_height_weight="0.1", episodes="1500"), (0, 1, 2),
                           "robust-hold-height with the height it holds in sight: the flow deck's climb since "
                           "the start (flow_climb). Does a drone that sees how far it sank find its trim?"),
-    "robust-slow-ramp": (ROBUST_UNCAPPED + ["--world-ramp", "2000"], (0, 1),
+    "robust-slow-ramp": (earlier_robust(obs_extras=FLOW, episodes="10000", world_ramp="2000"), (0, 1),
                          "does a world that widens over 2000 episodes, not 1000, keep the precise policy?"),
 }
 # silent bugs (silent_bugs.py): the improved preset, one bug each, at most 1000 episodes, with

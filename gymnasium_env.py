@@ -21,14 +21,16 @@ import world as quadworld
 
 # The ids gymnasium.make builds: the paper's MDP (QuadEnv's defaults), and the environments
 # of train.py's improved and robust presets (a test holds each to its preset). "world": the
-# ranges of world.World, for the robust one.
+# ranges of world.World, and "hold" its hold weights (over the floor, in height), for the robust one.
 IDS = {
     "QuadRoom-v0": {},
     "QuadRoomImproved-v0": {"reward": "improved", "action": "hover", "action_repeat": 2,
                             "obs_extras": ["prev_action", "range_delta"]},
     "QuadRoomRobust-v0": {"reward": "improved", "action": "hover", "action_repeat": 2,
-                          "obs_extras": ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity"],
-                          "hover_authority": 0.25, "world": quadworld.WORLDS["real-room"]},
+                          "obs_extras": ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity",
+                                         "flow_position", "flow_climb"],
+                          "hover_authority": 0.25, "world": quadworld.WORLDS["real-room-together"],
+                          "hold": (0.1, 0.1)},
 }
 RENDER_MODES = ("human", "rgb_array")
 RENDER_SIZE = (240, 320)   # rgb_array frames (H, W), from quad.xml's chase camera
@@ -40,16 +42,16 @@ def render_modes_here():
 
 
 class QuadRoomEnv(gymnasium.Env):
-    """A gymnasium.Env around QuadEnv(**kwargs), world=ranges giving a world.World.
+    """A gymnasium.Env around QuadEnv(**kwargs), world=ranges and hold=(w, w_height) giving a world.World.
     render_mode: None, "rgb_array" (render() -> (H, W, 3) uint8) or "human" (MuJoCo's
     viewer, synced after every reset and step, paced to real time)."""
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}   # per instance below
 
-    def __init__(self, render_mode=None, world=None, **kwargs):
+    def __init__(self, render_mode=None, world=None, hold=(0.0, 0.0), **kwargs):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}: choose from None, {', '.join(RENDER_MODES)}")
-        self.quad = sensors.make_env(**kwargs, world=quadworld.World(world) if world else None)
+        self.quad = sensors.make_env(**kwargs, world=quadworld.World(world, *hold) if world else None)
         self.render_mode = render_mode
         # the modes a check may try here; render_fps: one frame per decision
         self.metadata = {"render_modes": render_modes_here(), "render_fps": 1.0 / self.quad.dt}

@@ -33,26 +33,31 @@ DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "D
 CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
            "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
            "robust": "the robust preset: the real room (a world that varies, pillars, other rooms), "
-                     "the flow deck and its velocity"}
+                     "the flow deck, its velocity, way and climb, a reward for holding the start"}
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
-    "robust": "the robust preset: the real room, the flow deck and its velocity",
-    "robust-no-flow-velocity": "the robust preset without the flow deck's velocity (as the rows below ran)",
-    "robust-no-flow": "the robust preset without the flow deck",
-    "robust-fast-ramp": "the robust preset, its world widening over 500 episodes, not 1000",
-    "robust-action-weight-0": "the robust preset without its penalty on the command's size |u|^2",
-    "robust-hold": "the robust preset with the flow deck's way from the start and a reward for holding it, "
+    "robust": "the robust preset: the real room varying together in half its episodes, the flow deck, "
+              "its velocity, way and climb, a reward for holding the start",
+    "robust-blind": "the robust preset without the flow deck (its reward still holds the start)",
+    "robust-empty-rooms": "the robust preset without pillars in training",
+    "robust-before-hold": "the robust preset before its hold term: the flow deck and its velocity (as the rows "
+                          "below ran)",
+    "robust-no-flow-velocity": "robust-before-hold without the flow deck's velocity (as the rows below ran)",
+    "robust-no-flow": "robust-before-hold without the flow deck",
+    "robust-fast-ramp": "robust-before-hold, its world widening over 500 episodes, not 1000",
+    "robust-action-weight-0": "robust-before-hold without its penalty on the command's size |u|^2",
+    "robust-hold": "robust-before-hold with the flow deck's way from the start and a reward for holding it, "
                    "1500 episodes",
     "robust-hold-0.3": "robust-hold, its hold term three times as heavy (0.3)",
     "robust-hold-height": "robust-hold, its start's height held too (0.1 per m^2)",
     "robust-hold-climb": "robust-hold-height, with the flow deck's climb since the start as an input",
-    "robust-world-starts-30": "the robust preset, its policy kept on 30 starts in its world, not 10",
-    "robust-no-pillars": "the robust preset without pillars in training",
-    "robust-batch-128": "the robust preset with a minibatch of 128",
-    "robust-batch-128-more-pillars": "the robust preset with a minibatch of 128 and 4 to 12 pillars",
-    "robust-uncapped": "the robust preset for its whole 15 minutes (no episode cap)",
-    "robust-slow-ramp": "the robust preset for its whole 15 minutes, its world widening over 2000 episodes, not 1000",
-    "robust-velocity-0.3": "the robust preset, its penalty on the speed squared 0.3 instead of 0.1",
+    "robust-world-starts-30": "robust-before-hold, its policy kept on 30 starts in its world, not 10",
+    "robust-no-pillars": "robust-before-hold without pillars in training",
+    "robust-batch-128": "robust-before-hold with a minibatch of 128",
+    "robust-batch-128-more-pillars": "robust-before-hold with a minibatch of 128 and 4 to 12 pillars",
+    "robust-uncapped": "robust-before-hold for its whole 15 minutes (no episode cap)",
+    "robust-slow-ramp": "robust-before-hold for its whole 15 minutes, its world widening over 2000 episodes, not 1000",
+    "robust-velocity-0.3": "robust-before-hold, its penalty on the speed squared 0.3 instead of 0.1",
 }
 WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 BUG_REFERENCE = "batch-256"   # the bugs' runs without a bug: the same flags (experiments.py)
@@ -573,7 +578,9 @@ def results_page(results, folder):
         sections.append(
             "## The real room\n\nThe robust preset trains in `world.py`'s real room (wind, gusts, mass, "
             "thrust, motor lag, sensor noise, latency, pillars and rooms of other sizes, drawn anew each "
-            "episode) with the flow deck among its inputs (`sensors.py: flow_reading`). `python experiments.py "
+            "episode, in half the episodes all mild or all severe together) with the flow deck among its "
+            "inputs (`sensors.py: flow_reading`, and the velocity, way and climb it gives) and a reward for "
+            "holding its start (`world.py: hold_penalty`). `python experiments.py "
             "robust` flies each seed's kept policy from the 10 Table III starts and in every world of "
             f"`stress.py` ({stress.STRESS_FLIGHTS} starts each); its bar, `stress.py: REAL_ROOM_BAR` and "
             "the nominal bar, row by row:\n\n<!-- report: real-room bar -->\n"

@@ -44,9 +44,10 @@ LEVEL = [1.0, 0.0, 0.0, 0.0]
 STILL = {"vel": [0, 0, 0], "angvel": [0, 0, 0]}
 
 
-def varied(world=None, **kwargs):
-    """QuadEnv(**kwargs) with its sensors, in a world.World of the given ranges (none: the paper's room)."""
-    return sensors.make_env(**kwargs, world=None if world is None else quadworld.World(world))
+def varied(world=None, hold=(0.0, 0.0), **kwargs):
+    """QuadEnv(**kwargs) with its sensors, in a world.World of the given ranges and hold weights
+    (none: the paper's room)."""
+    return sensors.make_env(**kwargs, world=None if world is None else quadworld.World(world, *hold))
 
 
 def still_env(pos, quat=LEVEL, world=None, **kwargs):
@@ -1362,7 +1363,7 @@ def test_shipped_robust_model_is_the_real_room_one_and_outflies_the_improved_in_
     path = stress.SHIPPED["robust"]
     assert os.path.getsize(path) < 1_000_000
     agent, improved = dd.DDPG.load(path), dd.DDPG.load(stress.SHIPPED["improved"])
-    assert agent.meta["config"]["world"] == "real-room" and agent.meta["config"]["preset"] == "robust"
+    assert agent.meta["config"]["world"] == train.ROBUST["world"] and agent.meta["config"]["preset"] == "robust"
     assert sensors.make_env(**agent.env_kwargs).world is None      # kwargs: the paper's room
     survived = {}
     for name, policy in (("robust", agent), ("improved", improved)):
@@ -1394,12 +1395,12 @@ def test_gymnasium_ids_build_the_paper_mdp_and_the_improved_and_robust_presets()
     import gymnasium_env  # noqa: F401  (it registers the ids)
     for env_id, preset, k, obs_dim in (("QuadRoom-v0", "paper", 1, 29),
                                        ("QuadRoomImproved-v0", "improved", 2, 47),
-                                       ("QuadRoomRobust-v0", "robust", 2, 67)):
+                                       ("QuadRoomRobust-v0", "robust", 2, 70)):
         e = gymnasium.make(env_id)
         trained = train.make_env(train.new_config({"preset": preset}))   # what train.py flies
         assert e.unwrapped.quad.kwargs() == trained.kwargs()
-        ranges = lambda quad: quad.world and quad.world.ranges   # the robust one: its full ranges
-        assert ranges(e.unwrapped.quad) == ranges(trained)
+        ranges = lambda quad: quad.world and (quad.world.ranges, quad.world.hold)   # the robust one:
+        assert ranges(e.unwrapped.quad) == ranges(trained)                       # its full ranges, hold
         assert e.observation_space.shape == (obs_dim,) and e.action_space.shape == (4,)
         assert e.metadata["render_fps"] == 1.0 / (0.01 * k)      # one frame per decision
         assert e.metadata["render_modes"] == gymnasium_env.render_modes_here()
@@ -1835,11 +1836,12 @@ def test_episode_state_round_trip_with_every_variation():
 
 def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its_preset():
     robust = train.new_config(train.parse_args(["--preset", "robust"])[1])
-    assert robust["world"] == "real-room" and robust["reward"] == "improved"
+    assert robust["world"] == "real-room-together" and robust["reward"] == "improved"
     changed = {k for k, v in robust.items() if train.IMPROVED.get(k) != v}
     assert changed == {"world", "world_ramp", "hover_authority", "obs_extras", "actor_lr", "critic_lr",
                        "batch_size", "preset", "noise_switch", "stop_after", "max_minutes",
-                       "confirm_wall_share"}   # the width of Table I, the bar's share at the wall
+                       "confirm_wall_share", "hold_weight", "hold_height_weight", "episodes"}
+    assert train.make_env(robust).world.hold == (0.1, 0.1) and robust["noise_switch"] == 750
     assert "range_rate" in robust["obs_extras"] and robust["hover_authority"] > quadenv.HOVER_AUTHORITY
     by_reward = train.new_config(train.parse_args(["--reward", "improved"])[1])
     by_preset = train.new_config(train.parse_args(["--preset", "improved"])[1])
@@ -1892,7 +1894,7 @@ def test_a_robust_run_widens_its_world_episode_by_episode():
     for episode, strength in ((0, 0.0), (2, 0.5), (4, 1.0), (9, 1.0)):
         run.episode = episode
         train.start_episode(cfg, env, run)
-        assert env.world.ranges == quadworld.scale_world(quadworld.WORLDS["real-room"], strength)
+        assert env.world.ranges == quadworld.scale_world(quadworld.WORLDS["real-room-together"], strength)
     assert train.make_env(cfg, world="nominal").world is None        # validation's: the paper's room
 
 
@@ -1985,7 +1987,7 @@ def test_the_real_room_bar_counts_every_row_and_the_nominal_bar():
     assert "| gusts 4 m/s RMS | 19/20 | 19/20 | 20/20 | 20/20 |" in table
     assert "| drift on the test starts: mean speed, time within 1 m of the start | - | 0.25 m/s, 75% |" in table[-3]
     row = report.real_room_table({"robust": {"seeds": seeds}}).splitlines()[2]
-    assert row.startswith("| the robust preset: the real room, the flow deck and its velocity | `robust` | 3 | 1 of 3 | 19, 20, 20 | "
+    assert row.startswith(f"| {report.REAL_ROOM['robust']} | `robust` | 3 | 1 of 3 | 19, 20, 20 | "
                           "19, 20, 20 | 20, 17, 20 |"), row
     assert set(stress.REAL_ROOM_BAR) <= set(stress.STRESS) and set(stress.SINGLE) <= set(stress.REAL_ROOM_BAR)
 
@@ -2155,9 +2157,9 @@ def test_quad_policy_header_declares_only_the_sizes_and_the_function_and_names_i
     # by hand: sum over layers of n_in n_out + n_out; float 4 bytes each; int8 1 byte a weight,
     # float biases, one float scale per matrix
     improved = 47 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                       # 7,492
-    robust = 67 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                         # 8,772
+    robust = 70 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                         # 8,964
     expect = {"improved": (47, improved, 4 * improved, 47 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3),
-              "robust": (67, robust, 4 * robust, 67 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3)}
+              "robust": (70, robust, 4 * robust, 70 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3)}
     for name, (agent, e, built) in c_exports.items():
         S, parameters, float_bytes, int8_bytes = expect[name]
         header = (built["float"][0] / "quad_policy.h").read_text()

@@ -101,11 +101,15 @@ CHOICES = {"reward": quadenv.REWARDS, "layout": tuple(quadenv.LAYOUTS), "action"
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
 IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
 # robust flight in a real room: the improved preset in a world that varies (world.py)
-ROBUST = dict(IMPROVED, world="real-room",   # wind, gusts, mass, thrust, lag, noise, latency, pillars, rooms
+ROBUST = dict(IMPROVED, world="real-room-together",   # wind, gusts, mass, thrust, lag, noise, latency,
+                                           # pillars, rooms; in half the episodes mild or severe together
               world_ramp=1000,             # nominal at first, the full ranges from episode 1000
               hover_authority=0.25,        # a 25 % heavier drone with weak rotors hovers at 0.47
-              obs_extras="prev_action,range_delta,range_rate,flow,flow_velocity",   # a smoothed range
-                                           # rate; the flow deck, and the velocity it gives
+              obs_extras="prev_action,range_delta,range_rate,flow,flow_velocity,flow_position,flow_climb",
+                                           # a smoothed range rate; the flow deck, the velocity it gives,
+                                           # the way and the climb since the start
+              hold_weight=0.1, hold_height_weight=0.1,   # stay where you were put (world.py: hold_penalty)
+              episodes=1500,               # what 15 minutes reached before the hold term
               actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
               batch_size=256,              # twice the rows per update (robust-batch-128: 128)
               confirm_wall_share=evaluate.WALL_SHARE,   # the bar's 27 of 30, as its experiments ran

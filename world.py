@@ -52,6 +52,7 @@ WORLDS["real-room"] = dict(WORLDS["randomised"], pillars=(0, 8), pillar_radius=(
 WORLDS["real-room-no-pillars"] = dict(WORLDS["real-room"], pillars=(0, 0))   # an ablation: no pillars
 WORLDS["real-room-more-pillars"] = dict(WORLDS["real-room"], pillars=(4, 12))   # more, never fewer than 4
 WORLDS["real-room-together"] = dict(WORLDS["real-room"], together=0.5)   # half the episodes calm or severe in all
+WORLDS["real-room-together-no-pillars"] = dict(WORLDS["real-room-together"], pillars=(0, 0))   # an ablation
 # One datasheet's worth of sensor noise, per reading. IMU: InvenSense MPU-6000/6050
 # product specification, at its 100 Hz filter setting: gyro total RMS noise 0.05 deg/s;
 # accelerometer noise density 400 ug/sqrt(Hz), so 4 mg RMS over 100 Hz. Biases: a flight
