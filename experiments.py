@@ -77,7 +77,7 @@ EXPERIMENTS = {
     "robust-blind": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),
-    "robust-empty-rooms": (["--preset", "robust", "--world", "real-room-together-no-pillars"], (0, 1),
+    "robust-empty-rooms": (["--preset", "robust", "--world", "real-room-together-no-pillars"], (0, 1, 2, 3),
                            "does the robust preset need pillars in training?"),
     "robust-before-hold": (earlier_robust(), (0, 1, 2),
                            "the robust preset before its hold term: the flow deck and its velocity among its "
