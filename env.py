@@ -222,7 +222,8 @@ class QuadEnv:
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
         if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0):
-            raise ValueError(f"velocity_weight and action_weight must be >= 0, got {velocity_weight}, {action_weight}")
+            raise ValueError(f"velocity_weight and action_weight must be >= 0, "
+                             f"got {velocity_weight}, {action_weight}")
         self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight),   # reward="improved"
                             action=float(action_weight))
         self.model = compile_model(layout, world)
@@ -438,7 +439,7 @@ class QuadEnv:
             for e in self.obs_extras:
                 obs += own[e] if e in own else self.sensors.block(e, self, delta, imu)
         self._seen_prev = ranges
-        self._last_obs = np.array(obs, dtype=np.float64)  # kept so that a diverged step can report the last finite reading
+        self._last_obs = np.array(obs, dtype=np.float64)   # kept: a diverged step reports the last finite one
         return self._last_obs
 
     def reward_terms(self, paper, collided, vel, angvel, u, u_prev, pos=None):

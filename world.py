@@ -101,11 +101,20 @@ def scale_world(world, strength):
     return out
 
 
+def together_point(rng, share):
+    """In a share of the episodes (share: a range, drawn), one point u in [0, 1] at which every
+    variation of drone and air sits in its range; None in the others (no draw for a share of 0)."""
+    if share[1] == 0:
+        return None
+    chance, p = rng.uniform(), rng.uniform(*share)
+    return rng.uniform() if chance < p else None
+
+
 def sample_world(rng, world):
     """One episode's world, each value uniform in its range of `world` (see NOMINAL_WORLD). In a
-    share world["together"] of the episodes one draw u in [0, 1] places wind, gusts, mass, motor
-    lag, noise and latency each at the same point of its range: every one mild, or every one severe."""
-    u = rng.uniform() if world["together"][1] > 0 and rng.uniform() < rng.uniform(*world["together"]) else None
+    share world["together"] of the episodes wind, gusts, mass, motor lag, noise and latency sit at
+    one point u of their ranges (together_point): every one mild, or every one severe."""
+    u = together_point(rng, world["together"])
     draw = {k: rng.uniform(*world[k]) if u is None else world[k][0] + u * (world[k][1] - world[k][0])
             for k in ("wind", "gust", "mass", "motor_lag", "noise")}
     heading, (low, high) = rng.uniform(-math.pi, math.pi), world["latency"]
@@ -113,7 +122,8 @@ def sample_world(rng, world):
             "gust_rms": draw["gust"], "gust": draw["gust"] / math.sqrt(2) * rng.standard_normal(2),
             "mass": draw["mass"], "thrust": rng.uniform(*world["thrust"], 4),
             "motor_lag": draw["motor_lag"], "noise": draw["noise"],
-            "latency": int(rng.integers(low, high + 1)) if u is None else min(low + int(u * (high - low + 1)), high),
+            "latency": (int(rng.integers(low, high + 1)) if u is None
+                        else min(low + int(u * (high - low + 1)), high)),
             "acc_bias": SENSOR_NOISE["acc_bias"] * rng.standard_normal(3),
             "gyro_bias": SENSOR_NOISE["gyro_bias"] * rng.standard_normal(3),
             "room": rng.uniform(*world["room"]),
@@ -268,7 +278,9 @@ class World:
 
     def reward_terms(self, terms, pos):
         """The improved reward's terms (a dict), and with a hold weight its hold term at pos (3,)."""
-        return dict(terms, hold=hold_penalty(pos.tolist(), self.home, *self.hold)) if any(self.hold) else terms
+        if not any(self.hold):
+            return terms
+        return dict(terms, hold=hold_penalty(pos.tolist(), self.home, *self.hold))
 
     def get_state(self):
         """This episode's draw, the commands in flight and the start, JSON-serialisable."""
