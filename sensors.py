@@ -1,7 +1,7 @@
 """The real room's extra inputs, past the improved preset's memory: the optical-flow deck, the
 velocity over the floor it gives, the way and the climb it says the drone has made since its
 start, and each rangefinder's smoothed rate (obs_extras "flow", "flow_velocity", "flow_position",
-"flow_climb", "range_rate"; the robust preset has all but flow_position and flow_climb).
+"flow_climb", "range_rate"; the robust preset has them all).
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
 observation and when it saves or restores an episode, and nowhere else; env.py never imports
