@@ -1,7 +1,8 @@
 """The world that varies (past the paper): wind, gusts, mass, thrust, motor lag, sensor
 noise, latency, pillars and the room's size, drawn anew each episode, so that a policy
-meets the drones, air and rooms of the real world. The paper's room is QuadEnv() with no
-world; env.py never imports this file.
+meets the drones, air and rooms of the real world; and the real room's task, to stay where
+it was put (hold_penalty). The paper's room is QuadEnv() with no world; env.py never
+imports this file.
 
 QuadEnv(world=World(ranges)) calls a world at these places and nowhere else:
   compile(spec)     once: the model, with rotors that lag if the ranges ask for it
