@@ -79,6 +79,10 @@ EXPERIMENTS = {
                      "still holds the start)"),
     "robust-empty-rooms": (["--preset", "robust", "--world", "real-room-together-no-pillars"], (0, 1, 2, 3),
                            "does the robust preset need pillars in training?"),
+    "robust-authority-0.34": (["--preset", "robust", "--hover-authority", "0.34"], (0, 1, 2),
+                              "all at once, the heavy drone hovers a third of the way up its command's range "
+                              "and often holds a rotor at the top: does the rotors' whole range (rotor = 0.34 "
+                              "+ 0.34 u, from 0 to 0.68) buy that row?"),
     "robust-before-hold": (earlier_robust(), (0, 1, 2),
                            "the robust preset before its hold term: the flow deck and its velocity among its "
                            "inputs, the real room a variation at a time, 2000 episodes"),

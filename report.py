@@ -40,6 +40,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
               "its velocity, way and climb, a reward for holding the start",
     "robust-blind": "the robust preset without the flow deck (its reward still holds the start)",
     "robust-empty-rooms": "the robust preset without pillars in training",
+    "robust-authority-0.34": "the robust preset with the rotors' whole range around hover (authority 0.34, not 0.25)",
     "robust-before-hold": "the robust preset before its hold term: the flow deck and its velocity (as the rows "
                           "below ran)",
     "robust-no-flow-velocity": "robust-before-hold without the flow deck's velocity (as the rows below ran)",
