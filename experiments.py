@@ -39,9 +39,9 @@ IMPROVED = ["--preset", "improved"]
 EARLIER_STOP = IMPROVED + ["--stop-after", "5", "--confirm-wall-share", "0.9"]
 # the robust preset as it was before its hold term, which every real-room experiment below but
 # "robust" ran on: the flow deck and its velocity, the real room drawn a variation at a time,
-# no hold term, 2000 episodes
+# no hold term, 2000 episodes, a quarter of the rotors' range around hover
 EARLIER_ROBUST = {"world": "real-room", "obs_extras": "prev_action,range_delta,range_rate,flow,flow_velocity",
-                  "hold_weight": "0", "hold_height_weight": "0", "episodes": "2000"}
+                  "hold_weight": "0", "hold_height_weight": "0", "episodes": "2000", "hover_authority": "0.25"}
 
 
 def earlier_robust(**changes):
@@ -73,16 +73,19 @@ EXPERIMENTS = {
                      "have not beaten it, confirmed at the bar's 27 of 30 wall starts"),
     "robust": (["--preset", "robust"], (0, 1, 2),
                "the improved preset in the real room, drone and air varying together in half its episodes, "
-               "the flow deck, its velocity, way and climb among its inputs, a reward for holding the start"),
-    "robust-blind": (["--preset", "robust", "--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
+               "the flow deck, its velocity, way and climb among its inputs, a reward for holding the start, "
+               "the rotors' whole range around hover"),
+    "robust-blind": (["--preset", "robust", "--hover-authority", "0.25", "--obs-extras",
+                      "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),
-    "robust-empty-rooms": (["--preset", "robust", "--world", "real-room-together-no-pillars"], (0, 1, 2, 3),
+    "robust-empty-rooms": (["--preset", "robust", "--hover-authority", "0.25", "--world",
+                            "real-room-together-no-pillars"], (0, 1, 2, 3),
                            "does the robust preset need pillars in training?"),
-    "robust-authority-0.34": (["--preset", "robust", "--hover-authority", "0.34"], (0, 1, 2),
-                              "all at once, the heavy drone hovers a third of the way up its command's range "
-                              "and often holds a rotor at the top: does the rotors' whole range (rotor = 0.34 "
-                              "+ 0.34 u, from 0 to 0.68) buy that row?"),
+    "robust-authority-0.25": (["--preset", "robust", "--hover-authority", "0.25"], (0, 1, 2),
+                              "the robust preset with a quarter of the rotors' range around hover (rotor = 0.34 + "
+                              "0.25 u), as it trained before: all at once, the heavy drone hovers a third of the "
+                              "way up that range and often holds a rotor at the top"),
     "robust-before-hold": (earlier_robust(), (0, 1, 2),
                            "the robust preset before its hold term: the flow deck and its velocity among its "
                            "inputs, the real room a variation at a time, 2000 episodes"),

@@ -29,7 +29,7 @@ IDS = {
     "QuadRoomRobust-v0": {"reward": "improved", "action": "hover", "action_repeat": 2,
                           "obs_extras": ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity",
                                          "flow_position", "flow_climb"],
-                          "hover_authority": 0.25, "world": quadworld.WORLDS["real-room-together"],
+                          "hover_authority": 0.34, "world": quadworld.WORLDS["real-room-together"],
                           "hold": (0.1, 0.1)},
 }
 RENDER_MODES = ("human", "rgb_array")

@@ -37,10 +37,11 @@ CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
     "robust": "the robust preset: the real room varying together in half its episodes, the flow deck, "
-              "its velocity, way and climb, a reward for holding the start",
-    "robust-blind": "the robust preset without the flow deck (its reward still holds the start)",
-    "robust-empty-rooms": "the robust preset without pillars in training",
-    "robust-authority-0.34": "the robust preset with the rotors' whole range around hover (authority 0.34, not 0.25)",
+              "its velocity, way and climb, a reward for holding the start, the rotors' whole range",
+    "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
+                             "not 0.34), as the next two rows ran",
+    "robust-blind": "robust-authority-0.25 without the flow deck (its reward still holds the start)",
+    "robust-empty-rooms": "robust-authority-0.25 without pillars in training",
     "robust-before-hold": "the robust preset before its hold term: the flow deck and its velocity (as the rows "
                           "below ran)",
     "robust-no-flow-velocity": "robust-before-hold without the flow deck's velocity (as the rows below ran)",

@@ -104,7 +104,8 @@ IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
 ROBUST = dict(IMPROVED, world="real-room-together",   # wind, gusts, mass, thrust, lag, noise, latency,
                                            # pillars, rooms; in half the episodes mild or severe together
               world_ramp=1000,             # nominal at first, the full ranges from episode 1000
-              hover_authority=0.25,        # a 25 % heavier drone with weak rotors hovers at 0.47
+              hover_authority=0.34,        # the rotors' whole range, 0 to 0.68: a 25 % heavier drone with
+                                           # weak rotors hovers at 0.47 (robust-authority-0.25: 0.25)
               obs_extras="prev_action,range_delta,range_rate,flow,flow_velocity,flow_position,flow_climb",
                                            # a smoothed range rate; the flow deck, the velocity it gives,
                                            # the way and the climb since the start
