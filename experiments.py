@@ -82,6 +82,9 @@ EXPERIMENTS = {
     "robust-empty-rooms": (["--preset", "robust", "--hover-authority", "0.25", "--world",
                             "real-room-together-no-pillars"], (0, 1, 2, 3),
                            "does the robust preset need pillars in training?"),
+    "robust-empty-rooms-full-range": (["--preset", "robust", "--world", "real-room-together-no-pillars"], (0, 1),
+                                      "the robust preset without pillars in training: do its two gains on all at "
+                                      "once, the rotors' whole range and rooms without pillars, add up?"),
     "robust-authority-0.25": (["--preset", "robust", "--hover-authority", "0.25"], (0, 1, 2),
                               "the robust preset with a quarter of the rotors' range around hover (rotor = 0.34 + "
                               "0.25 u), as it trained before: all at once, the heavy drone hovers a third of the "

@@ -38,6 +38,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
     "robust": "the robust preset: the real room varying together in half its episodes, the flow deck, "
               "its velocity, way and climb, a reward for holding the start, the rotors' whole range",
+    "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
                              "not 0.34), as the next two rows ran",
     "robust-blind": "robust-authority-0.25 without the flow deck (its reward still holds the start)",
