@@ -455,7 +455,9 @@ class QuadEnv:
                         yaw_rate=yaw_rate_penalty(angvel, w["angular_velocity"]))   # all of omega
         terms = improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev,
                                       self.weights)
-        return self.world.reward_terms(terms, pos) if self.world else terms
+        if self.world:
+            terms.update(self.world.reward_terms(pos))
+        return terms
 
     def reward_term_names(self):
         """The keys of info["reward_terms"], in order."""

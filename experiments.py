@@ -55,6 +55,9 @@ def earlier_robust(**changes):
 FLOW = "prev_action,range_delta,range_rate,flow"   # the inputs before the flow deck's velocity, which
                                                     # the real-room ablations were measured on
 POSITION = FLOW + ",flow_velocity,flow_position"    # ... and after it the way from the start
+# the robust preset at a quarter of the rotors' range around hover, as it was before the whole
+# range (robust-authority-0.25), which robust-blind and robust-empty-rooms ran on
+AUTHORITY_QUARTER = ["--preset", "robust", "--hover-authority", "0.25"]
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -75,17 +78,15 @@ EXPERIMENTS = {
                "the improved preset in the real room, drone and air varying together in half its episodes, "
                "the flow deck, its velocity, way and climb among its inputs, a reward for holding the start, "
                "the rotors' whole range around hover"),
-    "robust-blind": (["--preset", "robust", "--hover-authority", "0.25", "--obs-extras",
-                      "prev_action,range_delta,range_rate"], (0, 1),
+    "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),
-    "robust-empty-rooms": (["--preset", "robust", "--hover-authority", "0.25", "--world",
-                            "real-room-together-no-pillars"], (0, 1, 2, 3),
+    "robust-empty-rooms": (AUTHORITY_QUARTER + ["--world", "real-room-together-no-pillars"], (0, 1, 2, 3),
                            "does the robust preset need pillars in training?"),
     "robust-empty-rooms-full-range": (["--preset", "robust", "--world", "real-room-together-no-pillars"], (0, 1),
                                       "the robust preset without pillars in training: do its two gains on all at "
                                       "once, the rotors' whole range and rooms without pillars, add up?"),
-    "robust-authority-0.25": (["--preset", "robust", "--hover-authority", "0.25"], (0, 1, 2),
+    "robust-authority-0.25": (AUTHORITY_QUARTER, (0, 1, 2),
                               "the robust preset with a quarter of the rotors' range around hover (rotor = 0.34 + "
                               "0.25 u), as it trained before: all at once, the heavy drone hovers a third of the "
                               "way up that range and often holds a rotor at the top"),

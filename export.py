@@ -329,7 +329,8 @@ def memory_source_text(e):
              "flow = base + QUAD_MEMORY_PAPER_DIM": {"flow_velocity", "flow_position", "flow_climb"}}
     used = [name for name, blocks in reads.items() if blocks & set(e.obs_extras)]   # as reported
     flow = f"\n    const float *{', *'.join(used)};   /* R row-major, as reported */" if used else ""
-    unused = "" if "prev_action" in e.obs_extras else "\n    (void)prev_action;                     /* not an input of this policy */"
+    unused = ("" if "prev_action" in e.obs_extras
+              else "\n    (void)prev_action;                     /* not an input of this policy */")
     keep = c_float(math.exp(-e.dt / sensors.RANGE_RATE_TIME))
     return f"""/* quad_memory.c: the memory inputs of quad_policy's observation, as env.py builds them
    (QuadEnv._observation and step), exported by export.py with quad_policy.c. */

@@ -30,14 +30,14 @@ DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "D
     "buffer-50k": "a 50,000 replay buffer",
     "last": "the last policy instead of the best (the earlier-stop runs)",
 }
+ROBUST = ("the robust preset: the real room (a world that varies, pillars, other rooms; in half its "
+          "episodes mild or severe together), the flow deck, its velocity, way and climb, a reward for "
+          "holding the start, the rotors' whole range")
 CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
-           "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14",
-           "robust": "the robust preset: the real room (a world that varies, pillars, other rooms), "
-                     "the flow deck, its velocity, way and climb, a reward for holding the start"}
+           "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14", "robust": ROBUST}
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
-    "robust": "the robust preset: the real room varying together in half its episodes, the flow deck, "
-              "its velocity, way and climb, a reward for holding the start, the rotors' whole range",
+    "robust": ROBUST,
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
                              "not 0.34), as the next two rows ran",

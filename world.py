@@ -10,7 +10,7 @@ QuadEnv(world=World(ranges)) calls a world at these places and nowhere else:
   command(ctrl)     each decision: the rotor commands the motors receive now (latency)
   step(env)         each decision, before the physics: the gusts move on
   sense(truth, rng) each observation: what noisy sensors report
-  reward_terms(terms, pos) each decision, reward="improved": its terms and the hold term's
+  reward_terms(pos) each decision, reward="improved": the world's own terms (the hold term)
   get_state(), set_state(state, env): an episode in flight, for resumed training
 """
 import math
@@ -277,11 +277,9 @@ class World:
         """What the sensors report of the true readings (15 + n,)."""
         return noisy_readings(truth, self.episode, rng)
 
-    def reward_terms(self, terms, pos):
-        """The improved reward's terms (a dict), and with a hold weight its hold term at pos (3,)."""
-        if not any(self.hold):
-            return terms
-        return dict(terms, hold=hold_penalty(pos.tolist(), self.home, *self.hold))
+    def reward_terms(self, pos):
+        """The world's terms of the improved reward at pos (3,): the hold term, with a hold weight."""
+        return {"hold": hold_penalty(pos.tolist(), self.home, *self.hold)} if any(self.hold) else {}
 
     def get_state(self):
         """This episode's draw, the commands in flight and the start, JSON-serialisable."""
