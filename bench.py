@@ -2,8 +2,8 @@
 
 Medians over repeated timings after a warm-up, on the machine it runs on, each beside the
 floor it is measured against:
-1. QuadEnv.step() against its own physics alone (mj_step2, mj_step1, the accelerometer's
-   stage) in the states it visits, and against raw MuJoCo: mj_step of quad.xml with its 14
+1. QuadEnv.step(), as train.py's loop steps it (no yardstick: env.py), against its own
+   physics alone (mj_step2, mj_step1, the accelerometer's stage) in the states it visits, and against raw MuJoCo: mj_step of quad.xml with its 14
    rangefinders, one per 0.01 s physics step (the paper's preset takes one per decision,
    the improved two), in those states and hovering; all timed in turn, round by round;
 2. DDPG.learn() against its numpy-call floor: the same matrix products and tanh calls
@@ -73,9 +73,10 @@ def env_physics_us(e, raw=False):
         mujoco.mj_step(m, d)
         return True                     # _advance's "still finite"; the reset below catches a crash
 
-    def own_step():
-        ok = all(e._advance() for _ in range(e.action_repeat))
-        mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)   # as step() does once a decision
+    def own_step():   # as step() does: the sensors at every step with the yardstick, else at the last
+        k = e.action_repeat
+        ok = all(e._advance(e.yardstick or i == k - 1) for i in range(k))
+        mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)   # once a decision
         return ok
     advance = (lambda: all(bare_step() for _ in range(e.action_repeat))) if raw else own_step
     for a in rng.uniform(e.action_space.low, e.action_space.high, (n, e.act_dim)):
@@ -106,7 +107,7 @@ def env_side_by_side_us(cfg, rounds=7):
     """Medians over rounds of [env.step, its own physics, bare mj_step in the states it visits,
     bare mj_step hovering], all per decision and timed in turn in each round, so that a drift of
     the machine's speed moves them alike."""
-    e = train.make_env(cfg)
+    e = train.make_env(cfg, yardstick=False)   # as train.py's loop steps it
     t = [(env_step_us(e, repeat=1), env_physics_us(e), env_physics_us(e, raw=True),
           e.action_repeat * physics_us()) for _ in range(rounds)]
     return [float(np.median(column)) for column in zip(*t)]
@@ -173,7 +174,7 @@ def learn_side_by_side_us(old, S, B, rounds=9):
 
 def loop_us(cfg, steps):
     """train.py's inner loop for `steps` decisions, timed per part: (us per decision, {part: us})."""
-    env = train.make_env(cfg)
+    env = train.make_env(cfg, yardstick=False)
     agent, rng = filled_agent(cfg, env), np.random.default_rng(0)
     s, _ = env.reset(seed=0)
     parts, clock = {"env": 0.0, "act": 0.0, "remember": 0.0, "learn": 0.0}, time.perf_counter
@@ -200,7 +201,7 @@ def loop_us(cfg, steps):
 
 def parts_alone_us(cfg):
     """env.step, act, remember and learn of a preset each timed alone: {part: us per decision}."""
-    env = train.make_env(cfg)
+    env = train.make_env(cfg, yardstick=False)
     agent, rng = filled_agent(cfg, env), np.random.default_rng(2)
     obs = env.reset(seed=0)[0]
     a = agent.act(obs)

@@ -191,17 +191,17 @@ class Box:
 
 class QuadEnv:
     """Quadrotor in the 9 x 9 x 6 m room; obs s = {R, alpha, omega, d_r} (IV.A), a = rotor commands.
-
     The defaults are the paper's MDP; the improved path adds action_repeat (a decision every
-    k x 0.01 s), action="hover" (u in [-1, 1] around hover) and obs_extras (memory after the
-    29 inputs). world: None (the paper's room) or a world.World that varies drone and air;
-    sensors: None or a sensors.Sensors for the obs_extras past OBS_EXTRAS."""
+    k x 0.01 s), action="hover" (u in [-1, 1] around hover) and obs_extras (memory after the 29
+    inputs). world: None (the paper's room) or a world.World; sensors: None or a sensors.Sensors
+    for the obs_extras past OBS_EXTRAS. yardstick=False drops info["paper_reward"] and the rays
+    of the steps inside a decision that only it reads (train.py's loop never does)."""
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
                  obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
                  velocity_weight=IMPROVED_WEIGHTS["linear_velocity"],
-                 action_weight=IMPROVED_WEIGHTS["action"], sensors=None):
+                 action_weight=IMPROVED_WEIGHTS["action"], sensors=None, yardstick=True):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -212,7 +212,7 @@ class QuadEnv:
                                  "or build with sensors.make_env for the inputs of sensors.py")
         if int(max_steps) < 1 or int(action_repeat) < 1:
             raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
-        self.world = world          # None: the paper's room, nothing drawn
+        self.world, self.yardstick = world, bool(yardstick)   # world None: the paper's room
         self.reward_kind, self.layout, self.action_kind = reward, layout, action
         if collision_penalty is None:   # eq. (9)'s 5000, or its rescaled 50 for the improved reward
             collision_penalty = IMPROVED_COLLISION_PENALTY if reward == "improved" else COLLISION_PENALTY
@@ -350,7 +350,7 @@ class QuadEnv:
         if self.sensors:
             self.sensors.reset()
         obs = self._observation(self._u_prev)
-        return obs, self._info(self._u_prev, collided=False, unstable=False)
+        return obs, self._info(self._u_prev, collided=False, unstable=False, paper_inside=0.0)
 
     def step(self, action):
         """Apply an action (4,) for action_repeat x 0.01 s: rotor commands in [0, 1]
@@ -370,44 +370,48 @@ class QuadEnv:
         # the command just sent, around hover, for the improved reward and the prev_action memory
         u = [(c - HOVER_COMMAND) / self.authority for c in command] if self._uses_u else self._u_prev
         collided = unstable = False
-        paper_reward = 0.0   # eq. (10) summed over the 0.01 s steps of this decision
+        paper_inside = 0.0   # eq. (10) summed over the 0.01 s steps inside this decision
         for k in range(self.action_repeat):
-            unstable = not self._advance()
+            inside = k < self.action_repeat - 1
+            sensed = self.yardstick or not inside
+            unstable = not self._advance(sensed)
             collided = unstable or self.data.ncon > 0 or not inside_room(self._pos.tolist(), self.half_width)
             if collided:
                 break
-            if k < self.action_repeat - 1:
-                paper_reward += self._paper_reward_inside()   # a step inside the decision
-        if not unstable:   # the acceleration stage again, so that the accelerometer reads the state reached
-            mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
+            if inside and self.yardstick:
+                paper_inside += self._paper_reward_inside()
+        if not unstable:   # the acceleration stage again, so that the accelerometer reads the state
+            skip = mujoco.mjtStage.mjSTAGE_VEL if sensed else mujoco.mjtStage.mjSTAGE_NONE   # reached
+            mujoco.mj_forwardSkip(self.model, self.data, skip, 0)   # (all of it after an unsensed crash)
         self.t += 1
         # a diverged state is never returned: keep the last good reading
         obs = self._last_obs if unstable else self._observation(u)
-        info = self._info(u, collided, unstable)
-        info["paper_reward"] = paper_reward + info["paper_reward"]   # ... and the state reached
+        info = self._info(u, collided, unstable, paper_inside)
         reward = sum(info["reward_terms"].values())  # eq. (10) = (7) + (8) + (9), or the improved terms
         terminated = collided
         truncated = self.t * self.action_repeat >= self.max_steps and not terminated
         return obs, reward, terminated, truncated, info
 
     # ---- internals
-    def _advance(self):
-        """One physics step, with contacts and sensors at the NEW state: mj_step computes them
-        before it integrates (one step stale), so mj_step2 (actuation, acceleration, Euler step)
-        then mj_step1 (kinematics, contacts, rangefinders, gyro); the accelerometer waits for step's
-        mj_forwardSkip, once per decision (a step inside a decision needs none: the next mj_step2
-        recomputes that stage; in all, mj_step then mj_forward, one step's cost)."""
+    def _advance(self, sense=True):
+        """One physics step, contacts (and if sense, sensors) at the NEW state, where mj_step leaves
+        them a step stale: mj_step2 (actuation, acceleration, Euler step), then mj_step1 (kinematics,
+        contacts, rays, gyro), or without sense its two stages alone. The accelerometer waits for
+        step's mj_forwardSkip, once per decision."""
         m, d = self.model, self.data
         mujoco.mj_step2(m, d)
-        mujoco.mj_step1(m, d)
+        if sense:
+            mujoco.mj_step1(m, d)
+        else:
+            mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_fwdVelocity(m, d)
         # quad.xml disables MuJoCo's auto-reset, so a diverged state shows as non-finite
         # or absurd velocities (MuJoCo's own warning threshold is 1e10)
         v = self._qvel
         return bool(v.dot(v) < 1e12)  # False for NaN too
 
     def _kinematics(self):
-        """pos (3,) m and vel (3,) m/s in the world frame, angvel (3,) rad/s in the body frame:
-        copies of the current state."""
+        """Copies of pos (3,) m, vel (3,) m/s (world frame) and angvel (3,) rad/s (body frame)."""
         return self._pos.copy(), self._vel.copy(), self._angvel.copy()
 
     def _paper_reward_inside(self):
@@ -464,8 +468,9 @@ class QuadEnv:
         z, paper = np.zeros(3), paper_reward_terms(0.0, 0.0, np.full(self.n_ranges, RANGE_CUTOFF), False, 0.0)
         return list(self.reward_terms(paper, False, z, z, np.zeros(self.act_dim), np.zeros(self.act_dim), z))
 
-    def _info(self, u, collided, unstable):
-        """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover."""
+    def _info(self, u, collided, unstable, paper_inside):
+        """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover; with
+        the yardstick, eq. (10) of the decision: paper_inside, its inner steps', and the state's."""
         roll, pitch, yaw = euler_zyx(self._truth[:9])   # the reward sees the truth, not the sensors
         ranges = self._truth[15:]
         if unstable:  # the physics holds NaN: report where it last was
@@ -475,9 +480,10 @@ class QuadEnv:
         paper = paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY)   # eq. (10)
         terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u, self._u_prev, pos)
         self._u_prev = u
-        self._last_info = {"reward_terms": terms, "paper_reward": sum(paper.values()),
-                           "roll": roll, "pitch": pitch, "yaw": yaw,
+        self._last_info = {"reward_terms": terms, "roll": roll, "pitch": pitch, "yaw": yaw,
                            "ranges": ranges, "pos": pos, "vel": vel, "angvel": angvel,
                            "collided": bool(collided), "unstable": bool(unstable),
                            "ncon": int(self.data.ncon), "t": self.t}
+        if self.yardstick:
+            self._last_info["paper_reward"] = paper_inside + sum(paper.values())
         return self._last_info

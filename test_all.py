@@ -403,6 +403,26 @@ def test_paper_reward_is_eq10_summed_over_the_physics_steps_of_a_decision():
     assert info["paper_reward"] <= -5000.0                  # the crash decision
 
 
+@pytest.mark.parametrize("preset", ["improved", "robust"])
+def test_without_the_yardstick_the_loop_sees_the_same_flights_bit_for_bit(preset):
+    """train.py's loop env (yardstick=False) skips eq. (10) and the rays of the steps inside a
+    decision; its observations, rewards and ends are those of the env that measures them."""
+    cfg = train.new_config({"preset": preset})
+    flights = []
+    for env in (train.make_env(cfg), train.make_env(cfg, yardstick=False)):
+        rng, seen = np.random.default_rng(0), []
+        for seed in range(3):                             # crashes at steps inside decisions included
+            obs, _ = env.reset(seed=seed)
+            for _ in range(300):
+                obs, r, term, trunc, info = env.step(rng.uniform(-0.3, 0.3, 4))
+                seen.append(np.concatenate([obs, [r, term, trunc], list(info["reward_terms"].values())]))
+                if term or trunc:
+                    break
+        flights.append((np.array(seen), "paper_reward" in info))
+    (measured, with_yardstick), (loop, without) = flights
+    assert with_yardstick and not without and np.array_equal(measured, loop)
+
+
 # =================================================================================
 # The agent (III.B, Table I): DDPG in numpy, eq. (3) to (6)
 # =================================================================================

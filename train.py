@@ -236,9 +236,9 @@ def stop_when_it_flies(validations, patience):
 
 
 # ---- what a config builds
-def make_env(cfg, world=None):
+def make_env(cfg, world=None, yardstick=True):
     """The training environment a config describes (in the named world if given, for flights
-    that no one trains on: without the hold term)."""
+    that no one trains on: without the hold term); yardstick=False for the loop's own (env.py)."""
     ranges = quadworld.WORLDS[cfg["world"] if world is None else world]
     hold = (cfg["hold_weight"], cfg["hold_height_weight"]) if world is None else (0.0, 0.0)
     return sensors.make_env(reward=cfg["reward"], layout=cfg["layout"], max_steps=cfg["max_steps"],
@@ -247,7 +247,8 @@ def make_env(cfg, world=None):
                             obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
                             hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
                             action_weight=cfg["action_weight"],
-                            world=quadworld.World(ranges, *hold) if ranges or any(hold) else None)
+                            world=quadworld.World(ranges, *hold) if ranges or any(hold) else None,
+                            yardstick=yardstick)
 
 
 def make_agent(cfg, env):
@@ -328,7 +329,7 @@ def setup(args, given, stop):
         out = args.resume or args.out or default_out(given)
         agent, meta = runs.read_resume_checkpoint(out)
         cfg = resumed_config(meta["config"], given)
-        env = make_env(cfg)
+        env = make_env(cfg, yardstick=False)
         if agent.obs_dim != env.obs_dim or agent.env_kwargs != env.kwargs():
             runs.fail(f"{out}: checkpoint is for another environment ({agent.env_kwargs})")
         run = runs.Run.restore(out, cfg, agent, env, meta, stop)
@@ -338,7 +339,7 @@ def setup(args, given, stop):
     cfg = new_config(given)
     out = args.out or default_out(given)
     runs.new_folder(out, args.force)
-    env = make_env(cfg)
+    env = make_env(cfg, yardstick=False)   # the loop reads its reward, never eq. (10)
     agent = make_agent(cfg, env)
     cfg.update(env_kwargs=env.kwargs(), world_ranges=env.world and env.world.ranges, obs_dim=env.obs_dim, act_dim=env.act_dim,
                versions=runs.package_versions())
