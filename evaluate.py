@@ -60,8 +60,7 @@ def pd_controller(dt, flow=False):
     g, k, memory = 9.81, PD, {}
 
     def act(obs):
-        R, omega, r = obs[:9], obs[12:15], obs[15:21]        # r: +x -x +y -y up down
-        roll, pitch, _ = quadenv.euler_zyx(R)
+        R, r = obs[:9], obs[15:21]                            # r: +x -x +y -y up down
         tilt = R[8]                                           # R22: cos of the tilt
         z = r[5] * tilt if r[5] < 2.9 else (6.0 - r[4] * tilt if r[4] < 2.9 else k["z_ref"])
         prev = memory.get("prev", (z, r))
@@ -76,15 +75,22 @@ def pd_controller(dt, flow=False):
         ay = k["wall_p"] * (r[2] - r[3]) - k["vel_d"] * vy
         pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
         roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
-        # inner loop: attitude PD, yaw-rate damping, height PD on the collective
-        tau_r = k["att_p"] * (roll_ref - roll) - k["att_d"] * omega[0]
-        tau_p = k["att_p"] * (pitch_ref - pitch) - k["att_d"] * omega[1]
-        tau_y = -k["yaw_d"] * omega[2]
         T = (quadenv.HOVER_COMMAND + k["z_p"] * (k["z_ref"] - z) - k["z_d"] * vz) / max(tilt, 0.7)
-        # mixer: roll torque ~ sum y_i f_i, pitch torque ~ -sum x_i f_i, yaw: rotors 1, 3 +
-        return np.array([T + tau_r - tau_p + tau_y, T + tau_r + tau_p - tau_y,
-                         T - tau_r + tau_p + tau_y, T - tau_r - tau_p - tau_y])
+        return pd_inner_loop(obs, roll_ref, pitch_ref, T)    # height PD on the collective T
     return act
+
+
+def pd_inner_loop(obs, roll_ref, pitch_ref, T):
+    """The PD's inner loop: attitude PD and yaw-rate damping from R and the gyro, mixed about the
+    collective T into rotor commands (4,); rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y."""
+    k, omega = PD, obs[12:15]
+    roll, pitch, _ = quadenv.euler_zyx(obs[:9])
+    tau_r = k["att_p"] * (roll_ref - roll) - k["att_d"] * omega[0]
+    tau_p = k["att_p"] * (pitch_ref - pitch) - k["att_d"] * omega[1]
+    tau_y = -k["yaw_d"] * omega[2]
+    # mixer: roll torque ~ sum y_i f_i, pitch torque ~ -sum x_i f_i, yaw: rotors 1, 3 +
+    return np.array([T + tau_r - tau_p + tau_y, T + tau_r + tau_p - tau_y,
+                     T - tau_r + tau_p + tau_y, T - tau_r - tau_p - tau_y])
 
 
 def flow_velocity(obs, memory):

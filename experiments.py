@@ -58,6 +58,8 @@ POSITION = FLOW + ",flow_velocity,flow_position"    # ... and after it the way f
 # the robust preset at a quarter of the rotors' range around hover, as it was before the whole
 # range (robust-authority-0.25), which robust-blind and robust-empty-rooms ran on
 AUTHORITY_QUARTER = ["--preset", "robust", "--hover-authority", "0.25"]
+# the robust preset's inputs with the gyro's bias among them, which its flow velocity leaves out
+GYRO_BIAS = "prev_action,range_delta,range_rate,flow,gyro_bias,flow_velocity,flow_position,flow_climb"
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -78,6 +80,9 @@ EXPERIMENTS = {
                "the improved preset in the real room, drone and air varying together in half its episodes, "
                "the flow deck, its velocity, way and climb among its inputs, a reward for holding the start, "
                "the rotors' whole range around hover"),
+    "robust-gyro-bias": (["--preset", "robust", "--obs-extras", GYRO_BIAS], (0, 1, 2),
+                         "does the robust preset hold its start on all at once when its flow velocity "
+                         "leaves out the gyro's bias? (obs_extras gyro_bias: sensors.py: body_rate)"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),

@@ -38,6 +38,8 @@ CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
     "robust": ROBUST,
+    "robust-gyro-bias": "the robust preset, its flow velocity without the gyro's bias (an estimate of it "
+                        "among its inputs)",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
                              "not 0.34), as the next two rows ran",
@@ -570,10 +572,12 @@ def results_page(results, folder):
         sections.append(
             "## Robust flight: the stress test\n\n`python stress.py --json results/stress.json "
             "--out pretrained` flies the shipped policies, the PD, the PD with its velocity from the flow deck "
-            "(`pd-flow`: the robust preset's sensors, no learning) and random from the same "
+            "(`pd-flow`: the robust preset's sensors, no learning), the PD holding its start by the flow "
+            "deck's way and climb (`pd-hold`; `pd-hold-bias`: its flow velocity without the gyro's bias, "
+            "obs_extras `gyro_bias`, `sensors.py: body_rate`) and random from the same "
             "Table III starts in every world of `stress.py: STRESS`. A cell: flights "
-            "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed. Read `pd-flow` beside "
-            "`robust`: a row the PD passes and the policy fails is one its sensors allow and it has not "
+            "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed. Read the PDs beside "
+            "`robust`: a row a PD passes and the policy fails is one its sensors allow and it has not "
             "learned.\n\n"
             "<!-- report: stress -->\n" + stress_markdown(results["stress"]) + "\n\n"
             "![stress test](pretrained/stress.png)")

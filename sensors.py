@@ -1,7 +1,9 @@
 """The real room's extra inputs, past the improved preset's memory: the optical-flow deck, the
 velocity over the floor it gives, the way and the climb it says the drone has made since its
-start, and each rangefinder's smoothed rate (obs_extras "flow", "flow_velocity", "flow_position",
-"flow_climb", "range_rate"; the robust preset has them all).
+start, the gyro's bias as the attitude estimate sees it, and each rangefinder's smoothed rate
+(obs_extras "flow", "flow_velocity", "flow_position", "flow_climb", "gyro_bias", "range_rate";
+the robust preset has all but gyro_bias). "unbiased_flow" is gyro_bias with no inputs of its
+own: the flow velocity leaves the bias out, and the policy does not see the estimate.
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
 observation and when it saves or restores an episode, and nowhere else; env.py never imports
@@ -12,9 +14,13 @@ import math
 
 import env as quadenv
 
-NAMES = ("range_rate", "flow", "flow_velocity", "flow_position", "flow_climb")
+NAMES = ("range_rate", "flow", "gyro_bias", "unbiased_flow", "flow_velocity", "flow_position", "flow_climb")
+BIASED = ("gyro_bias", "unbiased_flow")   # the blocks that estimate the gyro's bias for flow_velocity
 RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
 HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
+BIAS_TIME = 2.0         # s, "gyro_bias" averages the gyro less R's turn over 2 s (an assumption:
+                        # the attitude estimator's bias tracking, as a complementary filter's)
+BIAS_SCALE = 0.1        # rad/s: "gyro_bias" divided by it is about 1 at three datasheets' bias
 
 # The optical-flow deck ("flow"): a downward camera and a time-of-flight ranger under the drone,
 # as Bitcraze's Flow deck v2 carries them (PixArt PMW3901, ST VL53L1x). It reports the flow of
@@ -63,6 +69,14 @@ def dead_reckon(pos, v, R, dt, keep):
     return [keep * p + dt * x for p, x in zip(pos, world)]
 
 
+def body_rate(R0, R1, dt):
+    """The body rates [wx, wy, wz] (rad/s) that turn attitude R0 into R1 (9 floats each,
+    row-major) in dt: the skew part of D = R0^T R1, which is I + [w]x dt for a small turn."""
+    def d(i, j):   # D[i][j] = sum_k R0[k][i] R1[k][j]
+        return R0[i] * R1[j] + R0[3 + i] * R1[3 + j] + R0[6 + i] * R1[6 + j]
+    return [(d(2, 1) - d(1, 2)) / (2 * dt), (d(0, 2) - d(2, 0)) / (2 * dt), (d(1, 0) - d(0, 1)) / (2 * dt)]
+
+
 def heading_frame(pos, R):
     """A world-frame [x, y] seen from the drone's heading (the yaw of R): what a policy can steer by."""
     yaw = math.atan2(R[3], R[0])
@@ -79,18 +93,22 @@ class Sensors:
                             ("flow_climb", "flow")):
             if name in extras and needs not in extras[:extras.index(name)]:
                 raise ValueError(f"obs_extras {name} reads {needs}: give {needs} before it")
+        for name in BIASED:
+            if name in extras and "flow_velocity" in extras[:extras.index(name)]:
+                raise ValueError(f"obs_extras flow_velocity reads {name}: give {name} before it")
         self.names = tuple(e for e in extras if e in NAMES)
+        self.unbiased = bool(set(BIASED) & set(self.names))   # flow_velocity: the gyro less its bias
 
     def attach(self, env):
         """Sizes, bounds (low list, high list) and scales of the blocks for env (its ranges
         and decision time)."""
         n, self.keep, self.dt = env.n_ranges, math.exp(-env.dt / RANGE_RATE_TIME), env.dt
-        self.keep_pos = math.exp(-env.dt / HOLD_TIME)
+        self.keep_pos, self.keep_bias = math.exp(-env.dt / HOLD_TIME), math.exp(-env.dt / BIAS_TIME)
         d = env.data   # views made once (they follow every step): the body's R, qpos, qvel
         self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
         self.n = n
         self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2,
-                      "flow_climb": 1}
+                      "flow_climb": 1, "gyro_bias": 3, "unbiased_flow": 0}
         far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
         self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
@@ -98,9 +116,12 @@ class Sensors:
                                 [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
                        "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2),
                        "flow_position": ([-far] * 2, [far] * 2),
-                       "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1])}
+                       "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1]),
+                       "gyro_bias": ([-quadenv.GYRO_RANGE - 1 / env.dt] * 3, [quadenv.GYRO_RANGE + 1 / env.dt] * 3),
+                       "unbiased_flow": ([], [])}
         self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
-                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0]}
+                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0],
+                      "gyro_bias": [BIAS_SCALE] * 3, "unbiased_flow": []}
         self.reset()
 
     def reset(self):
@@ -110,6 +131,7 @@ class Sensors:
         self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
         self.pos = [0.0, 0.0]          # flow_position: at the start
         self.z0, self.climb = None, 0.0  # flow_climb: no height seen yet
+        self.bias, self.R_prev = [0.0, 0.0, 0.0], None   # gyro_bias: none known, no turn seen yet
 
     def block(self, name, env, delta, imu):
         """One block of the observation, a list; delta (n floats): each range's change since the
@@ -118,9 +140,17 @@ class Sensors:
             now = self.flow_now(env)
             self.seen, self.flow = (now if self.flow is None else self.flow), now
             return self.seen
+        if name in BIASED:                             # the gyro less the rate R turned at since the
+            R = self.R.tolist()                        # last decision, low-passed: R is exact, so the
+            if self.R_prev is not None:                # difference is the bias and the gyro's noise
+                seen = [g - w for g, w in zip(imu[3:], body_rate(self.R_prev, R, self.dt))]
+                self.bias = [self.keep_bias * b + (1 - self.keep_bias) * x for b, x in zip(self.bias, seen)]
+            self.R_prev = R
+            return self.bias if name == "gyro_bias" else []
         if name == "flow_velocity":                    # the flow reported above, solved for v and
             if self.seen[3]:                           # low-passed like range_rate; held while blind
-                v, keep = flow_velocity(self.seen, imu[3:]), self.keep
+                gyro = [g - b for g, b in zip(imu[3:], self.bias)] if self.unbiased else imu[3:]
+                v, keep = flow_velocity(self.seen, gyro), self.keep
                 self.flow_v = [keep * a + (1 - keep) * b for a, b in zip(self.flow_v, v)]
             return self.flow_v
         if name == "flow_position":                    # flow_velocity integrated in the world frame
@@ -153,11 +183,13 @@ class Sensors:
     def get_state(self):
         """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
         return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
-                "flow_position": self.pos, "flow_climb": [self.z0, self.climb]}
+                "flow_position": self.pos, "flow_climb": [self.z0, self.climb],
+                "gyro_bias": [self.bias, self.R_prev]}
 
     def set_state(self, state):
         self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
         self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
+        self.bias, self.R_prev = state["gyro_bias"]
 
 
 def make_env(**kwargs):

@@ -4,7 +4,8 @@ Every controller flies the same 20 Table III starts in each world of STRESS: a d
 air and rooms it did not train on (world.py), at fixed test strengths; the rows marked
 "beyond:" lie outside the robust preset's training ranges. A cell: flights contact-free for
 20 s, mean |roll| + |pitch|, mean speed. The columns: the shipped policies, yours if given,
-the PD, the PD with its velocity from the flow deck (the robust preset's sensors), random.
+the PD, the PD with its velocity from the flow deck (the robust preset's sensors), the PD
+holding its start by the flow deck (pd-hold, pd-hold-bias), random.
 """
 import os
 
@@ -14,6 +15,8 @@ kernels.pin()   # before numpy loads: one BLAS thread, the same float kernels on
 
 import argparse
 import sys
+
+import numpy as np
 
 import runs
 
@@ -56,7 +59,36 @@ REAL_ROOM_BAR = {**{c: 19 for c in SINGLE}, "pillars 8": 19, "room 6 x 6 m": 19,
                  "all of the above": 18}   # the real-room policy's bar: contact-free flights of 20
 PRETRAINED = os.path.dirname(evaluate.PRETRAINED)
 SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "robust.npz")}
-COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", **figures.COLORS}
+# pd-hold: the PD's inner loop steered back to its start by the flow deck alone, a PID on its way
+# and climb since the start (gains set before any stress flight); pd-hold-bias: the same, its
+# flow velocity without the gyro's bias (obs_extras gyro_bias, sensors.py: body_rate). What a flow deck allows.
+HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0}
+HOLD_INPUTS = ["flow", "flow_velocity", "flow_position", "flow_climb"]   # its last 5: v (2), way (2), climb
+HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS}, "pd-hold-bias": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]}}
+CONTROLLERS = (*evaluate.CONTROLLERS, *HOLDS)
+TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the flow deck",
+        "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias"}
+COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", "pd-hold": "tab:cyan",
+          "pd-hold-bias": "tab:gray", **figures.COLORS}
+
+
+def pd_hold_controller(dt):
+    """pd-hold's controller, obs (S,) -> rotor commands (4,), a decision every dt s: PID on the
+    flow deck's way and climb since the start, its velocity the damping, the climb's rate the
+    height's; the tilt it asks for capped at HOLD_PD["max_tilt"]."""
+    k, g, memory = HOLD_PD, 9.81, {"sum": np.zeros(3), "climb": None}
+
+    def act(obs):
+        v, error = obs[-5:-3], obs[-3:]                       # v (2) m/s; way (2), climb (1) m
+        vz = 0.0 if memory["climb"] is None else (error[2] - memory["climb"]) / dt
+        memory["climb"], memory["sum"] = error[2], memory["sum"] + dt * error
+        ax, ay = -k["p"] * error[:2] - k["d"] * v - k["i"] * memory["sum"][:2]
+        az = -k["z_p"] * error[2] - k["z_d"] * vz - k["z_i"] * memory["sum"][2]
+        pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
+        roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
+        T = quadenv.HOVER_COMMAND * (1 + az / g) / max(obs[8], 0.5)
+        return evaluate.pd_inner_loop(obs, roll_ref, pitch_ref, T)
+    return act
 
 
 def stress_env(kwargs, condition, max_steps):
@@ -107,7 +139,7 @@ def save_stress_figure(cells, out, seconds, sources):
         row = [cells[c][name] for c in conditions]
         share = [100 * c["survived"] / c["flights"] for c in row]
         y = [i + (k - (len(names) - 1) / 2) * height for i in range(len(conditions))]
-        label = f"{name} ({sources[name]})" if name in sources else f"{name}: {figures.CONTROLLER_TEXT[name]}"
+        label = f"{name} ({sources[name]})" if name in sources else f"{name}: {TEXT[name]}"
         ax.barh(y, share, height, label=label, color=COLORS.get(name))
         for yi, s, c in zip(y, share, row):      # n/N on each bar, even an empty one
             ax.text(s + 1, yi, f"{c['survived']}/{c['flights']}", va="center", fontsize=7)
@@ -142,9 +174,10 @@ def stress_controllers(names, chosen, checkpoint, run):
         agent = runs.load_agent(path)
         controllers[name] = ((lambda a: lambda seed: evaluate.agent_controller(a))(agent), agent.env_kwargs)
         print(f"{name}: {path}")
-    for name in ("pd", "pd-flow", "random"):
+    for name in ("pd", "pd-flow", *HOLDS, "random"):
         if name in names:
-            controllers[name] = (evaluate.baseline_factory(name), evaluate.BASELINE_ENV[name])
+            factory = (lambda seed: pd_hold_controller(0.01)) if name in HOLDS else evaluate.baseline_factory(name)
+            controllers[name] = (factory, HOLDS.get(name) or evaluate.BASELINE_ENV[name])
     return controllers, {n: evaluate.shown_path(p) for n, p in paths.items()}
 
 
@@ -153,8 +186,8 @@ def parse_args(argv=None):
     p.error = runs.fail
     p.add_argument("--run", help="your run folder: its kept policy joins the table")
     p.add_argument("--checkpoint", help="a checkpoint file instead of a run")
-    p.add_argument("--controller", help=f"comma list of {', '.join(evaluate.CONTROLLERS)} "
-                   "(default: the shipped policies, yours, pd, pd-flow and random)")
+    p.add_argument("--controller", help=f"comma list of {', '.join(CONTROLLERS)} "
+                   "(default: the shipped policies, yours, the PDs and random)")
     p.add_argument("--episodes", type=int, default=STRESS_FLIGHTS, help="flights per cell")
     p.add_argument("--max-steps", type=int, default=quadenv.MAX_STEPS, help="episode cap in 0.01 s steps (20 s)")
     p.add_argument("--out", default=os.path.join("runs", "stress"), help="folder for stress.png")
@@ -162,11 +195,11 @@ def parse_args(argv=None):
     p.add_argument("--no-figures", action="store_true", help="only the table")
     args = p.parse_args(argv)
     args.chosen = args.controller is not None
-    args.names = [c for c in (args.controller or "agent,pd,pd-flow,random").split(",") if c]
-    bad = [c for c in args.names if c not in evaluate.CONTROLLERS]
+    args.names = [c for c in (args.controller or ",".join(["agent", "pd", "pd-flow", *HOLDS, "random"])).split(",") if c]
+    bad = [c for c in args.names if c not in CONTROLLERS]
     if bad or not args.names:
         runs.fail(f"argument --controller: unknown {bad[0] if bad else ''!r} "
-                  f"(choose from {', '.join(evaluate.CONTROLLERS)})")
+                  f"(choose from {', '.join(CONTROLLERS)})")
     runs.check({"episodes": args.episodes, "max_steps": args.max_steps})
     return args
 

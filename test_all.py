@@ -2493,6 +2493,21 @@ def test_pd_flow_reads_back_the_body_velocity_the_flow_deck_saw():
     assert e.obs_dim == 33 and evaluate.baseline_factory("pd-flow")(0)(e.reset(seed=0)[0]).shape == (4,)
 
 
+@pytest.mark.parametrize("name", ["pd-hold", "pd-hold-bias"])
+def test_pd_hold_flies_back_to_its_start_by_the_flow_deck_alone(name):
+    import stress
+    e = sensors.make_env(**stress.HOLDS[name])
+    obs, info = e.reset(seed=0, options={"pos": [0.0, 0.0, 2.0], "vel": [0.6, -0.4, 0.0],
+                                         "angvel": [0, 0, 0], "quat": quat_from_euler(0, 0, 0.7)})
+    start, act, farthest = info["pos"], stress.pd_hold_controller(e.dt), 0.0
+    for _ in range(800):                                   # 8 s, pushed off at 0.7 m/s
+        obs, _, crashed, _, info = e.step(act(obs))
+        farthest = max(farthest, float(np.linalg.norm(info["pos"] - start)))
+        assert not crashed
+    back = np.linalg.norm(info["pos"] - start)              # part of the way: its way estimate leaks
+    assert farthest > 0.2 and back < 0.7 * farthest and np.linalg.norm(info["vel"]) < 0.1, (farthest, back)
+
+
 def test_flow_velocity_solves_the_flow_reading_for_the_velocity_by_hand():
     yawed = rot_from_euler(0, 0, math.pi / 2).ravel().tolist()       # world +x is body -y
     gyro = [0.2, -0.1, 0.0]
@@ -2553,6 +2568,58 @@ def test_the_flow_climb_block_is_the_decks_height_above_the_floor_less_its_first
     assert obs[-1] > 0.05                               # it climbed at 0.5 m/s
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 5.0], **STILL})   # beyond the ranger's 4 m
     assert obs[-2] == 0.0 and obs[-1] == 0.0            # nothing seen: nothing climbed
+
+
+def test_body_rate_is_the_turn_between_two_attitudes_in_the_body_frame_by_hand():
+    dt, turn = 0.02, 0.01                                # 0.01 rad in 0.02 s: 0.5 rad/s
+    level, yawed = np.eye(3), rot_from_euler(0, 0, math.pi / 2)
+    R0, R1 = yawed.ravel().tolist(), (yawed @ rot_from_euler(turn, 0, 0)).ravel().tolist()
+    assert sensors.body_rate(R0, R1, dt) == pytest.approx([math.sin(turn) / dt, 0, 0], abs=1e-12)  # about body x
+    R1 = (rot_from_euler(0, 0, turn) @ level).ravel().tolist()
+    assert sensors.body_rate(level.ravel().tolist(), R1, dt) == pytest.approx([0, 0, math.sin(turn) / dt], abs=1e-12)
+
+
+def test_the_gyro_bias_block_finds_a_known_bias_and_the_flow_velocity_block_leaves_it_out():
+    with pytest.raises(ValueError, match="give gyro_bias before it"):
+        sensors.make_env(obs_extras=["flow", "flow_velocity", "gyro_bias"])
+    e = sensors.make_env(obs_extras=["flow", "gyro_bias", "flow_velocity"], world=quadworld.World({"noise": 1.0}))
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0, 0], "angvel": [0, 0, 0]})
+    bias = [0.05, -0.03, 0.02]                           # rad/s, each gyro axis reads this much too high
+    e.world.episode["gyro_bias"], e.world.episode["acc_bias"] = np.array(bias), np.zeros(3)
+    keep, v = math.exp(-e.dt / sensors.BIAS_TIME), math.exp(-e.dt / sensors.RANGE_RATE_TIME)
+    held, turns = [0.0, 0.0], [np.array(obs[:9])]
+    for n in range(1, 51):
+        obs = e.step(np.full(4, 0.34))[0]
+        turns.append(np.array(obs[:9]))
+        gyro, flow = list(obs[12:15]), list(obs[-9:-5])
+        want = [keep * h + (1 - keep) * (g - w) for h, g, w in zip(held, gyro, sensors.body_rate(
+            turns[-2].tolist(), turns[-1].tolist(), e.dt))] if n > 1 else [0.0, 0.0, 0.0]
+        if n > 1:                                        # each decision: keep block' + (1 - keep) (gyro - R's turn)
+            assert list(obs[-5:-2]) == pytest.approx(want, abs=1e-12)
+        held = list(obs[-5:-2])
+    assert held == pytest.approx([b * (1 - keep ** 49) for b in bias], abs=0.004)   # 49 turns seen, at rest
+    assert e.obs_dim == 29 + 4 + 3 + 2 and flow[3] == 1.0
+    before, obs = list(obs[-2:]), e.step(np.full(4, 0.34))[0]   # the velocity: the flow solved with the
+    unbiased = [g - b for g, b in zip(obs[12:15], obs[-5:-2])]   # gyro less the bias found
+    want = [v * x + (1 - v) * y for x, y in zip(before, sensors.flow_velocity(list(obs[-9:-5]), unbiased))]
+    assert list(obs[-2:]) == pytest.approx(want, abs=1e-12)
+    assert list(obs[-2:]) != pytest.approx([v * x + (1 - v) * y for x, y in zip(
+        before, sensors.flow_velocity(list(obs[-9:-5]), list(obs[12:15])))], abs=1e-4)   # not the raw gyro's
+
+
+def test_unbiased_flow_is_gyro_bias_without_its_three_inputs():
+    seen = []
+    for marker in ("gyro_bias", "unbiased_flow"):
+        e = sensors.make_env(obs_extras=["flow", marker, "flow_velocity", "flow_position"],
+                             world=quadworld.World({"noise": 3.0}))
+        obs, flights = e.reset(seed=4)[0], []
+        for _ in range(60):
+            flights.append(obs)
+            obs = e.step(np.full(4, 0.34))[0]
+        seen.append(np.array(flights))
+    with_bias, without = seen
+    assert without.shape[1] == with_bias.shape[1] - 3
+    assert np.array_equal(np.delete(with_bias, [33, 34, 35], axis=1), without)
 
 
 def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
