@@ -3,9 +3,10 @@
 Medians over repeated timings after a warm-up, on the machine it runs on, each beside the
 floor it is measured against:
 1. QuadEnv.step(), as train.py's loop steps it (no yardstick: env.py), against its own
-   physics alone (mj_step2, mj_step1, the accelerometer's stage) in the states it visits, and against raw MuJoCo: mj_step of quad.xml with its 14
-   rangefinders, one per 0.01 s physics step (the paper's preset takes one per decision,
-   the improved two), in those states and hovering; all timed in turn, round by round;
+   physics alone (mj_step2, mj_step1, the accelerometer's stage) in the states it visits,
+   and against raw MuJoCo: mj_step of quad.xml with its 14 rangefinders, one per 0.01 s
+   physics step (the paper's preset takes one per decision, the improved two), in those
+   states and hovering; all timed in turn, round by round;
 2. DDPG.learn() against its numpy-call floor: the same matrix products and tanh calls
    timed alone, at the paper's sizes and the improved preset's; and against the
    column-major ddpg_numpy.py of commit ad03773 that the readable one replaced (git show),

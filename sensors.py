@@ -111,13 +111,14 @@ class Sensors:
                       "flow_climb": 1, "gyro_bias": 3, "unbiased_flow": 0}
         far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
+        bias = quadenv.GYRO_RANGE + 1 / env.dt                 # rad/s: the gyro's scale, a whole turn
         self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
                        "flow": ([-FLOW_MAX_RATE, -FLOW_MAX_RATE, 0.0, 0.0],
                                 [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
                        "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2),
                        "flow_position": ([-far] * 2, [far] * 2),
                        "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1]),
-                       "gyro_bias": ([-quadenv.GYRO_RANGE - 1 / env.dt] * 3, [quadenv.GYRO_RANGE + 1 / env.dt] * 3),
+                       "gyro_bias": ([-bias] * 3, [bias] * 3),
                        "unbiased_flow": ([], [])}
         self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
                       "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0],

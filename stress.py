@@ -60,11 +60,13 @@ REAL_ROOM_BAR = {**{c: 19 for c in SINGLE}, "pillars 8": 19, "room 6 x 6 m": 19,
 PRETRAINED = os.path.dirname(evaluate.PRETRAINED)
 SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "robust.npz")}
 # pd-hold: the PD's inner loop steered back to its start by the flow deck alone, a PID on its way
-# and climb since the start (gains set before any stress flight); pd-hold-bias: the same, its
-# flow velocity without the gyro's bias (obs_extras gyro_bias, sensors.py: body_rate). What a flow deck allows.
+# and climb since the start; pd-hold-bias: the same, its flow velocity without the gyro's bias
+# (obs_extras gyro_bias, sensors.py: body_rate). What a flow deck allows a hand-written controller.
+# Its gains: a first guess, kept when a few others flew all of the above no better.
 HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0}
 HOLD_INPUTS = ["flow", "flow_velocity", "flow_position", "flow_climb"]   # its last 5: v (2), way (2), climb
-HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS}, "pd-hold-bias": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]}}
+HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS},
+         "pd-hold-bias": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]}}
 CONTROLLERS = (*evaluate.CONTROLLERS, *HOLDS)
 TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the flow deck",
         "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias"}
@@ -176,7 +178,8 @@ def stress_controllers(names, chosen, checkpoint, run):
         print(f"{name}: {path}")
     for name in ("pd", "pd-flow", *HOLDS, "random"):
         if name in names:
-            factory = (lambda seed: pd_hold_controller(0.01)) if name in HOLDS else evaluate.baseline_factory(name)
+            factory = ((lambda seed: pd_hold_controller(0.01)) if name in HOLDS   # a decision per 0.01 s
+                       else evaluate.baseline_factory(name))
             controllers[name] = (factory, HOLDS.get(name) or evaluate.BASELINE_ENV[name])
     return controllers, {n: evaluate.shown_path(p) for n, p in paths.items()}
 
@@ -195,7 +198,8 @@ def parse_args(argv=None):
     p.add_argument("--no-figures", action="store_true", help="only the table")
     args = p.parse_args(argv)
     args.chosen = args.controller is not None
-    args.names = [c for c in (args.controller or ",".join(["agent", "pd", "pd-flow", *HOLDS, "random"])).split(",") if c]
+    default = ",".join(["agent", "pd", "pd-flow", *HOLDS, "random"])
+    args.names = [c for c in (args.controller or default).split(",") if c]
     bad = [c for c in args.names if c not in CONTROLLERS]
     if bad or not args.names:
         runs.fail(f"argument --controller: unknown {bad[0] if bad else ''!r} "
