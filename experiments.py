@@ -60,6 +60,7 @@ POSITION = FLOW + ",flow_velocity,flow_position"    # ... and after it the way f
 AUTHORITY_QUARTER = ["--preset", "robust", "--hover-authority", "0.25"]
 # the robust preset's inputs with the gyro's bias among them, which its flow velocity leaves out
 GYRO_BIAS = "prev_action,range_delta,range_rate,flow,gyro_bias,flow_velocity,flow_position,flow_climb"
+UNBIASED_FLOW = GYRO_BIAS.replace("gyro_bias", "unbiased_flow")    # the same, the estimate not an input
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -83,6 +84,9 @@ EXPERIMENTS = {
     "robust-gyro-bias": (["--preset", "robust", "--obs-extras", GYRO_BIAS], (0, 1, 2),
                          "does the robust preset hold its start on all at once when its flow velocity "
                          "leaves out the gyro's bias? (obs_extras gyro_bias: sensors.py: body_rate)"),
+    "robust-unbiased-flow": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW],
+                             (0, 1, 2), "robust-gyro-bias with the bias estimate kept from the policy: only its "
+                             "flow velocity leaves the bias out (obs_extras unbiased_flow)"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),

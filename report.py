@@ -40,6 +40,8 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust": ROBUST,
     "robust-gyro-bias": "the robust preset, its flow velocity without the gyro's bias (an estimate of it "
                         "among its inputs)",
+    "robust-unbiased-flow": "robust-gyro-bias, the estimate kept from the policy: only its flow velocity "
+                            "leaves the bias out",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
                              "not 0.34), as the next two rows ran",
