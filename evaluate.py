@@ -161,9 +161,21 @@ def run_episode(env, controller, seed, options, trace=False):
     result["path"] = np.array(steps["pos"])             # (n + 1, 3), for the 3D figure
     if terminated:
         result["crash_pos"] = [float(x) for x in info["pos"]]
+        result["touched"] = touched(env)
     if trace:
         result["trace"] = {k: np.array(v) for k, v in steps.items()}
     return result
+
+
+def touched(env):
+    """What the drone touches now, by kind: "wall", "floor", "ceiling", "pillar" (the room's geoms
+    in contact with it, joined by commas), or "" with no contact (it left the room, or its
+    physics failed)."""
+    quad = env.model.body("quad").id
+    kinds = {env.model.geom(g).name.rstrip("0123456789").split("_")[0]       # wall_px -> wall
+             for pair in env.data.contact.geom[:env.data.ncon] for g in pair
+             if env.model.geom_bodyid[g] != quad}
+    return ", ".join(sorted(kinds))
 
 
 def summarise(results):

@@ -580,7 +580,8 @@ def results_page(results, folder):
             "Table III starts in every world of `stress.py: STRESS`. A cell: flights "
             "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed. Read the PDs beside "
             "`robust`: a row a PD passes and the policy fails is one its sensors allow and it has not "
-            "learned.\n\n"
+            "learned. `python stress.py --flights CONDITION` lists how each flight of one row ended: "
+            "what it touched, when, and how far it went from its start.\n\n"
             "<!-- report: stress -->\n" + stress_markdown(results["stress"]) + "\n\n"
             "![stress test](pretrained/stress.png)")
     if any("stress" in s["best"] for s in results.get("robust", {}).get("seeds", [])):

@@ -99,17 +99,20 @@ def stress_env(kwargs, condition, max_steps):
     return sensors.make_env(**dict(kwargs, max_steps=max_steps), world=quadworld.World(world) if world else None)
 
 
-def stress_test(controllers, flights, max_steps):
+def stress_test(controllers, flights, max_steps, conditions=tuple(STRESS), each=None):
     """{condition: {controller: cell}}; every controller flies the same starts in each world.
-    controllers: {name: (factory(seed) -> controller, env kwargs)}."""
+    controllers: {name: (factory(seed) -> controller, env kwargs)}; each: a dict that gets
+    {(condition, controller): [each flight's evaluate.run_episode result]}."""
     seeds = range(STRESS_SEEDS, STRESS_SEEDS + flights)
     cells = {}
-    for condition in STRESS:
+    for condition in conditions:
         cells[condition] = {}
         for name, (make, kwargs) in controllers.items():
             env = stress_env(kwargs, condition, max_steps)
-            s = evaluate.summarise([evaluate.run_episode(env, make(seed), seed, {"init": "test"})
-                                    for seed in seeds])
+            results = [evaluate.run_episode(env, make(seed), seed, {"init": "test"}) for seed in seeds]
+            if each is not None:
+                each[condition, name] = results
+            s = evaluate.summarise(results)
             cells[condition][name] = {"survived": s["survived"], "flights": flights, "speed": s["mean_speed"],
                                       "tilt_deg": s["mean_abs_roll_deg"] + s["mean_abs_pitch_deg"],
                                       "near_start": s["near_start_share"]}
@@ -125,6 +128,20 @@ def stress_table(cells):
         text = [f"{c['survived']:>2}/{c['flights']:<2} {c['tilt_deg']:5.1f}° {c['speed']:4.2f}m/s"
                 for c in row.values()]
         lines.append(f"{condition:<24}" + "".join(f"{t:>22}" for t in text))
+    return "\n".join(lines)
+
+
+def flight_lines(name, results):
+    """One line per flight of one controller: how it ended (what it touched, when, where) and
+    how far it went from its start."""
+    lines = []
+    for r in results:
+        far = np.linalg.norm(r["path"][:, :2] - r["path"][0, :2], axis=1).max()   # m, across the room
+        end = (f"{r['time']:5.2f} s, no contact" if r["survived"] else
+               f"{r['time']:5.2f} s, touched {r.get('touched') or 'nothing (left the room)'} at "
+               + "({:.2f}, {:.2f}, {:.2f}) m".format(*r["crash_pos"]))
+        lines.append(f"{name:<14} seed {r['seed']}: {end}; {far:.2f} m from its start at most, "
+                     f"mean speed {r['mean_speed']:.2f} m/s")
     return "\n".join(lines)
 
 
@@ -196,6 +213,8 @@ def parse_args(argv=None):
     p.add_argument("--out", default=os.path.join("runs", "stress"), help="folder for stress.png")
     p.add_argument("--json", help="write the cells to this file")
     p.add_argument("--no-figures", action="store_true", help="only the table")
+    p.add_argument("--flights", metavar="CONDITION", help="fly only this row, and list how each "
+                   "flight ended, where, and how far it went from its start (no figure)")
     args = p.parse_args(argv)
     args.chosen = args.controller is not None
     default = ",".join(["agent", "pd", "pd-flow", *HOLDS, "random"])
@@ -205,6 +224,8 @@ def parse_args(argv=None):
         runs.fail(f"argument --controller: unknown {bad[0] if bad else ''!r} "
                   f"(choose from {', '.join(CONTROLLERS)})")
     runs.check({"episodes": args.episodes, "max_steps": args.max_steps})
+    if args.flights is not None and args.flights not in STRESS:
+        runs.fail(f"argument --flights: unknown condition {args.flights!r} (choose from {', '.join(STRESS)})")
     return args
 
 
@@ -212,13 +233,17 @@ def main(argv=None):
     try:
         args = parse_args(argv)
         controllers, sources = stress_controllers(args.names, args.chosen, args.checkpoint, args.run)
-        cells = stress_test(controllers, args.episodes, args.max_steps)
+        each = {}
+        cells = stress_test(controllers, args.episodes, args.max_steps,
+                            (args.flights,) if args.flights else tuple(STRESS), each)
         print(f"stress test: {args.episodes} flights of up to {args.max_steps * 0.01:g} s per cell "
               f"(contact-free flights of N, mean |roll| + |pitch|, mean speed)")
         print(stress_table(cells))
+        if args.flights:
+            print("\n".join(flight_lines(name, results) for (_, name), results in each.items()))
         if args.json:
             runs.write_json(args.json, cells)
-        if not args.no_figures:
+        if not (args.no_figures or args.flights):
             os.makedirs(args.out, exist_ok=True)
             print(f"wrote {save_stress_figure(cells, args.out, args.max_steps * 0.01, sources)}")
         return 0

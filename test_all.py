@@ -1054,7 +1054,7 @@ def test_crash_markers_name_the_surface_the_drone_touched():
                                  {"pos": pos, "vel": vel, "angvel": [0, 0, 0], "quat": LEVEL})
         touched = {e.model.geom(g).name for c in e.data.contact[:e.data.ncon]
                    for g in (c.geom1, c.geom2) if e.model.geom_bodyid[g] == 0}   # the room's side
-        assert r["crashed"] and figures.crash_surface(r["crash_pos"]) == surface
+        assert r["crashed"] and figures.crash_surface(r["crash_pos"]) == surface == r["touched"]
         assert touched == {"wall_px"} if surface == "wall" else touched == {surface}
 
 
@@ -1891,6 +1891,14 @@ def test_stress_table_flies_every_condition_and_agrees_with_a_direct_flight(tmp_
     assert stress.main(["--controller", "pd", "--episodes", "1", "--max-steps", "5",
                         "--no-figures", "--json", str(tmp_path / "pd.json")]) == 0
     assert list(json.load(open(tmp_path / "pd.json"))["nominal"]) == ["pd"]   # only those named
+    capsys.readouterr()
+    assert stress.main(["--controller", "random", "--episodes", "2", "--flights", "wind 4 m/s"]) == 0
+    text = capsys.readouterr().out                            # one row, then a line per flight
+    assert "wind 4 m/s" in text and "nominal" not in text and "stress.png" not in text
+    e = stress.stress_env(evaluate.BASELINE_ENV["random"], "wind 4 m/s", quadenv.MAX_STEPS)
+    for seed in flights[:2]:
+        r = evaluate.run_episode(e, evaluate.random_controller(np.random.default_rng(seed)), seed, {"init": "test"})
+        assert r["crashed"] and f"seed {seed}: {r['time']:5.2f} s, touched {r['touched']} at" in text
 
 
 def test_world_curriculum_scales_every_range_toward_nominal():
@@ -2729,6 +2737,7 @@ def test_a_pillar_is_seen_by_the_rangefinders_and_a_touch_is_a_crash():
         assert not trunc
     touched = {g for c in e.data.contact[:e.data.ncon] for g in (c.geom1, c.geom2)}
     assert g in touched and info["reward_terms"]["collision"] == -5000.0 and info["pos"][0] < 1.5
+    assert evaluate.touched(e) == "pillar"
 
 
 def test_walls_move_with_the_room_and_leaving_it_is_a_crash():
