@@ -87,6 +87,9 @@ EXPERIMENTS = {
     "robust-unbiased-flow": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW],
                              (0, 1, 2), "robust-gyro-bias with the bias estimate kept from the policy: only its "
                              "flow velocity leaves the bias out (obs_extras unbiased_flow)"),
+    "robust-mostly-together": (["--preset", "robust", "--world", "real-room-mostly-together"], (0, 1, 2),
+                               "does the robust preset fly all at once better when 8 in 10 of its episodes, "
+                               "not half, put the drone and the air at one point of their ranges?"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),

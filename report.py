@@ -42,6 +42,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
                         "among its inputs)",
     "robust-unbiased-flow": "robust-gyro-bias, the estimate kept from the policy: only its flow velocity "
                             "leaves the bias out",
+    "robust-mostly-together": "the robust preset, 8 in 10 of its episodes mild or severe together, not half",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
                              "not 0.34), as the next two rows ran",
@@ -576,11 +577,13 @@ def results_page(results, folder):
             "--out pretrained` flies the shipped policies, the PD, the PD with its velocity from the flow deck "
             "(`pd-flow`: the robust preset's sensors, no learning), the PD holding its start by the flow "
             "deck's way and climb (`pd-hold`; `pd-hold-bias`: its flow velocity without the gyro's bias, "
-            "obs_extras `gyro_bias`, `sensors.py: body_rate`) and random from the same "
+            "obs_extras `gyro_bias`, `sensors.py: body_rate`; `pd-hold-truth`: the same PD given the true "
+            "velocity, way and climb, which no sensor gives, obs_extras `oracle_hold`) and random from the same "
             "Table III starts in every world of `stress.py: STRESS`. A cell: flights "
             "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed. Read the PDs beside "
-            "`robust`: a row a PD passes and the policy fails is one its sensors allow and it has not "
-            "learned. `python stress.py --flights CONDITION` lists how each flight of one row ended: "
+            "`robust`: a row a PD of its sensors passes and the policy fails is one those sensors allow "
+            "and it has not learned; a row only `pd-hold-truth` passes asks for sensing they do not give. "
+            "`python stress.py --flights CONDITION` lists how each flight of one row ended: "
             "what it touched, when, and how far it went from its start.\n\n"
             "<!-- report: stress -->\n" + stress_markdown(results["stress"]) + "\n\n"
             "![stress test](pretrained/stress.png)")

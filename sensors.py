@@ -4,6 +4,8 @@ start, the gyro's bias as the attitude estimate sees it, and each rangefinder's 
 (obs_extras "flow", "flow_velocity", "flow_position", "flow_climb", "gyro_bias", "range_rate";
 the robust preset has all but gyro_bias). "unbiased_flow" is gyro_bias with no inputs of its
 own: the flow velocity leaves the bias out, and the policy does not see the estimate.
+"oracle_hold" is no sensor: the true velocity, way and climb in flow_velocity's, flow_position's
+and flow_climb's frames, the reference stress.py's pd-hold-truth flies by (a PD's best case).
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
 observation and when it saves or restores an episode, and nowhere else; env.py never imports
@@ -14,7 +16,8 @@ import math
 
 import env as quadenv
 
-NAMES = ("range_rate", "flow", "gyro_bias", "unbiased_flow", "flow_velocity", "flow_position", "flow_climb")
+NAMES = ("range_rate", "flow", "gyro_bias", "unbiased_flow", "flow_velocity", "flow_position", "flow_climb",
+         "oracle_hold")
 BIASED = ("gyro_bias", "unbiased_flow")   # the blocks that estimate the gyro's bias for flow_velocity
 RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
 HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
@@ -108,7 +111,7 @@ class Sensors:
         self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
         self.n = n
         self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2,
-                      "flow_climb": 1, "gyro_bias": 3, "unbiased_flow": 0}
+                      "flow_climb": 1, "gyro_bias": 3, "unbiased_flow": 0, "oracle_hold": 5}
         far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
         bias = quadenv.GYRO_RANGE + 1 / env.dt                 # rad/s: the gyro's scale, a whole turn
@@ -119,10 +122,12 @@ class Sensors:
                        "flow_position": ([-far] * 2, [far] * 2),
                        "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1]),
                        "gyro_bias": ([-bias] * 3, [bias] * 3),
-                       "unbiased_flow": ([], [])}
+                       "unbiased_flow": ([], []),
+                       "oracle_hold": ([-FLOW_VELOCITY_LIMIT] * 2 + [-far] * 2 + [-quadenv.ROOM_HEIGHT],
+                                       [FLOW_VELOCITY_LIMIT] * 2 + [far] * 2 + [quadenv.ROOM_HEIGHT])}
         self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
                       "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0],
-                      "gyro_bias": [BIAS_SCALE] * 3, "unbiased_flow": []}
+                      "gyro_bias": [BIAS_SCALE] * 3, "unbiased_flow": [], "oracle_hold": [1.0] * 5}
         self.reset()
 
     def reset(self):
@@ -133,6 +138,7 @@ class Sensors:
         self.pos = [0.0, 0.0]          # flow_position: at the start
         self.z0, self.climb = None, 0.0  # flow_climb: no height seen yet
         self.bias, self.R_prev = [0.0, 0.0, 0.0], None   # gyro_bias: none known, no turn seen yet
+        self.start = None              # oracle_hold: the true start, at the first observation
 
     def block(self, name, env, delta, imu):
         """One block of the observation, a list; delta (n floats): each range's change since the
@@ -167,6 +173,12 @@ class Sensors:
                 self.z0 = z if self.z0 is None else self.z0
                 self.climb = z - self.z0
             return [self.climb]
+        if name == "oracle_hold":                      # the truth: v (R^T v)_xy, way, climb
+            R, p, v = self.R.tolist(), self.qpos[:3].tolist(), self.qvel[:3].tolist()
+            self.start = self.start or p
+            body = [sum(R[3 * k + i] * v[k] for k in range(3)) for i in (0, 1)]
+            way = heading_frame([p[0] - self.start[0], p[1] - self.start[1]], R)
+            return body + way + [p[2] - self.start[2]]
         keep, dt = self.keep, self.dt                  # "range_rate": m/s, low-passed, so that
         self.rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self.rate, delta)]  # noise averages out
         return self.rate
@@ -185,12 +197,13 @@ class Sensors:
         """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
         return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
                 "flow_position": self.pos, "flow_climb": [self.z0, self.climb],
-                "gyro_bias": [self.bias, self.R_prev]}
+                "gyro_bias": [self.bias, self.R_prev], "oracle_hold": self.start}
 
     def set_state(self, state):
         self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
         self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
         self.bias, self.R_prev = state["gyro_bias"]
+        self.start = state.get("oracle_hold")
 
 
 def make_env(**kwargs):

@@ -5,7 +5,8 @@ air and rooms it did not train on (world.py), at fixed test strengths; the rows 
 "beyond:" lie outside the robust preset's training ranges. A cell: flights contact-free for
 20 s, mean |roll| + |pitch|, mean speed. The columns: the shipped policies, yours if given,
 the PD, the PD with its velocity from the flow deck (the robust preset's sensors), the PD
-holding its start by the flow deck (pd-hold, pd-hold-bias), random.
+holding its start by the flow deck (pd-hold, pd-hold-bias) and by the true state
+(pd-hold-truth: no sensor gives it; what the PD does when its sensing is perfect), random.
 """
 import os
 
@@ -62,16 +63,19 @@ SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "
 # pd-hold: the PD's inner loop steered back to its start by the flow deck alone, a PID on its way
 # and climb since the start; pd-hold-bias: the same, its flow velocity without the gyro's bias
 # (obs_extras gyro_bias, sensors.py: body_rate). What a flow deck allows a hand-written controller.
+# pd-hold-truth: the same PD given the true velocity, way and climb (obs_extras oracle_hold).
 # Its gains: a first guess, kept when a few others flew all of the above no better.
 HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0}
 HOLD_INPUTS = ["flow", "flow_velocity", "flow_position", "flow_climb"]   # its last 5: v (2), way (2), climb
 HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS},
-         "pd-hold-bias": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]}}
+         "pd-hold-bias": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]},
+         "pd-hold-truth": {"obs_extras": ["oracle_hold"]}}
 CONTROLLERS = (*evaluate.CONTROLLERS, *HOLDS)
 TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the flow deck",
-        "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias"}
+        "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias",
+        "pd-hold-truth": "pd-hold on the true state (no sensor)"}
 COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", "pd-hold": "tab:cyan",
-          "pd-hold-bias": "tab:gray", **figures.COLORS}
+          "pd-hold-bias": "tab:gray", "pd-hold-truth": "tab:olive", **figures.COLORS}
 
 
 def pd_hold_controller(dt):

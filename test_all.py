@@ -2501,7 +2501,21 @@ def test_pd_flow_reads_back_the_body_velocity_the_flow_deck_saw():
     assert e.obs_dim == 33 and evaluate.baseline_factory("pd-flow")(0)(e.reset(seed=0)[0]).shape == (4,)
 
 
-@pytest.mark.parametrize("name", ["pd-hold", "pd-hold-bias"])
+def test_the_oracle_block_is_the_true_velocity_way_and_climb_in_the_flow_blocks_frames():
+    e = sensors.make_env(obs_extras=["oracle_hold"])
+    obs, _ = e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0], "vel": [0.5, 0.0, 0.2], "angvel": [0, 0, 0],
+                                      "quat": quat_from_euler(0, 0, math.pi / 2)})   # body +x is world +y
+    assert obs[-5:] == pytest.approx([0.0, -0.5, 0.0, 0.0, 0.0], abs=1e-9)    # v (body), way, climb
+    for _ in range(40):
+        obs = e.step(np.full(4, quadenv.HOVER_COMMAND))[0]
+    R, (x, y, z), v = e.data.xmat[e.model.body("quad").id].reshape(3, 3), e.data.qpos[:3], e.data.qvel[:3]
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    way = [math.cos(yaw) * (x - 1) + math.sin(yaw) * (y - 2), -math.sin(yaw) * (x - 1) + math.cos(yaw) * (y - 2)]
+    assert obs[-5:] == pytest.approx([*(R.T @ v)[:2], *way, z - 3.0], abs=1e-9)
+    assert abs(way[1]) > 0.1                               # it has moved: -0.5 m/s along body y
+
+
+@pytest.mark.parametrize("name", ["pd-hold", "pd-hold-bias", "pd-hold-truth"])
 def test_pd_hold_flies_back_to_its_start_by_the_flow_deck_alone(name):
     import stress
     e = sensors.make_env(**stress.HOLDS[name])
@@ -2752,8 +2766,8 @@ def test_walls_move_with_the_room_and_leaving_it_is_a_crash():
 def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_after_a_resume():
     def make():
         return sensors.make_env(reward="improved", action="hover", action_repeat=2, hover_authority=0.25,
-                                obs_extras=["prev_action", "range_delta", "range_rate", "flow", "flow_velocity",
-                                            "flow_position", "flow_climb"],
+                                obs_extras=["prev_action", "range_delta", "range_rate", "flow", "gyro_bias",
+                                            "flow_velocity", "flow_position", "flow_climb", "oracle_hold"],
                                 world=quadworld.World(quadworld.WORLDS["real-room"], 0.1, 0.1))
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)

@@ -54,6 +54,7 @@ WORLDS["real-room-no-pillars"] = dict(WORLDS["real-room"], pillars=(0, 0))   # a
 WORLDS["real-room-more-pillars"] = dict(WORLDS["real-room"], pillars=(4, 12))   # more, never fewer than 4
 WORLDS["real-room-together"] = dict(WORLDS["real-room"], together=0.5)   # half the episodes calm or severe in all
 WORLDS["real-room-together-no-pillars"] = dict(WORLDS["real-room-together"], pillars=(0, 0))   # an ablation
+WORLDS["real-room-mostly-together"] = dict(WORLDS["real-room"], together=0.8)   # an ablation: 8 in 10 together
 # One datasheet's worth of sensor noise, per reading. IMU: InvenSense MPU-6000/6050
 # product specification, at its 100 Hz filter setting: gyro total RMS noise 0.05 deg/s;
 # accelerometer noise density 400 ug/sqrt(Hz), so 4 mg RMS over 100 Hz. Biases: a flight
