@@ -75,7 +75,7 @@ TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the f
         "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias",
         "pd-hold-truth": "pd-hold on the true state (no sensor)"}
 COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", "pd-hold": "tab:cyan",
-          "pd-hold-bias": "tab:gray", "pd-hold-truth": "tab:olive", **figures.COLORS}
+          "pd-hold-bias": "tab:gray", "pd-hold-truth": "black", **figures.COLORS}
 
 
 def pd_hold_controller(dt):
@@ -156,7 +156,7 @@ def save_stress_figure(cells, out, seconds, sources):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     conditions, names = list(cells), list(next(iter(cells.values())))
-    fig, ax = plt.subplots(figsize=(9, 0.55 * len(conditions) + 1.8))
+    fig, ax = plt.subplots(figsize=(9, 0.09 * len(names) * len(conditions) + 1.8))   # a bar fits its n/N
     height = 0.8 / len(names)
     for k, name in enumerate(names):
         row = [cells[c][name] for c in conditions]
@@ -165,7 +165,7 @@ def save_stress_figure(cells, out, seconds, sources):
         label = f"{name} ({sources[name]})" if name in sources else f"{name}: {TEXT[name]}"
         ax.barh(y, share, height, label=label, color=COLORS.get(name))
         for yi, s, c in zip(y, share, row):      # n/N on each bar, even an empty one
-            ax.text(s + 1, yi, f"{c['survived']}/{c['flights']}", va="center", fontsize=7)
+            ax.text(s + 1, yi, f"{c['survived']}/{c['flights']}", va="center", fontsize=6)
     ax.set_yticks(range(len(conditions)), conditions)
     ax.invert_yaxis()
     ax.axvline(95, color="k", lw=0.8, ls="--")
