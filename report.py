@@ -42,6 +42,8 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
                         "among its inputs)",
     "robust-unbiased-flow": "robust-gyro-bias, the estimate kept from the policy: only its flow velocity "
                             "leaves the bias out",
+    "robust-oracle": "the robust preset given the true velocity, way and climb in place of the flow deck's "
+                     "(no sensor gives them)",
     "robust-mostly-together": "the robust preset, 8 in 10 of its episodes mild or severe together, not half",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
@@ -578,7 +580,9 @@ def results_page(results, folder):
             "(`pd-flow`: the robust preset's sensors, no learning), the PD holding its start by the flow "
             "deck's way and climb (`pd-hold`; `pd-hold-bias`: its flow velocity without the gyro's bias, "
             "obs_extras `gyro_bias`, `sensors.py: body_rate`; `pd-hold-truth`: the same PD given the true "
-            "velocity, way and climb, which no sensor gives, obs_extras `oracle_hold`) and random from the same "
+            "velocity, way and climb, which no sensor gives, obs_extras `oracle_hold`; `pd-hold-walls`: pd-hold-bias "
+            "pushed off whatever its edge, top and bottom rangefinders see nearer than `stress.py: HOLD_PD`'s "
+            "wall_reach) and random from the same "
             "Table III starts in every world of `stress.py: STRESS`. A cell: flights "
             "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed. Read the PDs beside "
             "`robust`: a row a PD of its sensors passes and the policy fails is one those sensors allow "

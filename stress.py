@@ -64,25 +64,34 @@ SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "
 # and climb since the start; pd-hold-bias: the same, its flow velocity without the gyro's bias
 # (obs_extras gyro_bias, sensors.py: body_rate). What a flow deck allows a hand-written controller.
 # pd-hold-truth: the same PD given the true velocity, way and climb (obs_extras oracle_hold).
-# Its gains: a first guess, kept when a few others flew all of the above no better.
-HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0}
+# pd-hold-walls: pd-hold-bias pushed off whatever its six edge, top and bottom rays see nearer
+# than wall_reach, wall_gain m/s^2 per m nearer. Its gains: a first guess, kept when a few
+# others flew all of the above no better; the walls' two: the second pair tried.
+HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0,
+           "wall_gain": 4.0, "wall_reach": 2.0}
 HOLD_INPUTS = ["flow", "flow_velocity", "flow_position", "flow_climb"]   # its last 5: v (2), way (2), climb
 HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS},
          "pd-hold-bias": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]},
-         "pd-hold-truth": {"obs_extras": ["oracle_hold"]}}
+         "pd-hold-truth": {"obs_extras": ["oracle_hold"]},
+         "pd-hold-walls": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]}}
+WALLS = ("pd-hold-walls",)   # the holds that also keep off what the rangefinders see
 CONTROLLERS = (*evaluate.CONTROLLERS, *HOLDS)
 TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the flow deck",
         "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias",
-        "pd-hold-truth": "pd-hold on the true state (no sensor)"}
+        "pd-hold-truth": "pd-hold on the true state (no sensor)",
+        "pd-hold-walls": "pd-hold-bias, pushed off what its rangefinders see"}
 COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", "pd-hold": "tab:cyan",
-          "pd-hold-bias": "tab:gray", "pd-hold-truth": "black", **figures.COLORS}
+          "pd-hold-bias": "tab:gray", "pd-hold-truth": "black",
+          "pd-hold-walls": "tab:brown", **figures.COLORS}
 
 
-def pd_hold_controller(dt):
+def pd_hold_controller(dt, walls=False):
     """pd-hold's controller, obs (S,) -> rotor commands (4,), a decision every dt s: PID on the
     flow deck's way and climb since the start, its velocity the damping, the climb's rate the
-    height's; the tilt it asks for capped at HOLD_PD["max_tilt"]."""
+    height's; the tilt it asks for capped at HOLD_PD["max_tilt"]. walls: pushed off anything the
+    +-x, +-y, top and bottom rays (obs[15:21], layout a or b) see nearer than wall_reach."""
     k, g, memory = HOLD_PD, 9.81, {"sum": np.zeros(3), "climb": None}
+    push = lambda r: k["wall_gain"] * max(0.0, k["wall_reach"] - r) if walls else 0.0   # m/s^2
 
     def act(obs):
         v, error = obs[-5:-3], obs[-3:]                       # v (2) m/s; way (2), climb (1) m
@@ -90,6 +99,8 @@ def pd_hold_controller(dt):
         memory["climb"], memory["sum"] = error[2], memory["sum"] + dt * error
         ax, ay = -k["p"] * error[:2] - k["d"] * v - k["i"] * memory["sum"][:2]
         az = -k["z_p"] * error[2] - k["z_d"] * vz - k["z_i"] * memory["sum"][2]
+        px, nx, py, ny, top, bottom = obs[15:21]              # m, body frame: +x, -x, +y, -y, up, down
+        ax, ay, az = ax + push(nx) - push(px), ay + push(ny) - push(py), az + push(bottom) - push(top)
         pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
         roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
         T = quadenv.HOVER_COMMAND * (1 + az / g) / max(obs[8], 0.5)
@@ -199,7 +210,7 @@ def stress_controllers(names, chosen, checkpoint, run):
         print(f"{name}: {path}")
     for name in ("pd", "pd-flow", *HOLDS, "random"):
         if name in names:
-            factory = ((lambda seed: pd_hold_controller(0.01)) if name in HOLDS   # a decision per 0.01 s
+            factory = ((lambda seed, w=name in WALLS: pd_hold_controller(0.01, w)) if name in HOLDS   # 0.01 s
                        else evaluate.baseline_factory(name))
             controllers[name] = (factory, HOLDS.get(name) or evaluate.BASELINE_ENV[name])
     return controllers, {n: evaluate.shown_path(p) for n, p in paths.items()}

@@ -2515,13 +2515,27 @@ def test_the_oracle_block_is_the_true_velocity_way_and_climb_in_the_flow_blocks_
     assert abs(way[1]) > 0.1                               # it has moved: -0.5 m/s along body y
 
 
-@pytest.mark.parametrize("name", ["pd-hold", "pd-hold-bias", "pd-hold-truth"])
+def test_pd_hold_walls_keeps_off_a_wall_its_rangefinders_see_and_pd_hold_does_not():
+    import stress
+    e, x = sensors.make_env(**stress.HOLDS["pd-hold-walls"]), {}
+    for walls in (False, True):                            # still, 1.2 m from the +x wall's ray
+        obs, info = e.reset(seed=0, options={"pos": [3.2, 0.0, 3.0], "vel": [0, 0, 0], "angvel": [0, 0, 0],
+                                             "quat": LEVEL})
+        act = stress.pd_hold_controller(e.dt, walls)
+        for _ in range(300):
+            obs, _, crashed, _, info = e.step(act(obs))
+            assert not crashed
+        x[walls] = info["pos"][0]
+    assert abs(x[False] - 3.2) < 0.1 and x[True] < 3.2 - 0.3, x
+
+
+@pytest.mark.parametrize("name", ["pd-hold", "pd-hold-bias", "pd-hold-truth", "pd-hold-walls"])
 def test_pd_hold_flies_back_to_its_start_by_the_flow_deck_alone(name):
     import stress
     e = sensors.make_env(**stress.HOLDS[name])
     obs, info = e.reset(seed=0, options={"pos": [0.0, 0.0, 2.0], "vel": [0.6, -0.4, 0.0],
                                          "angvel": [0, 0, 0], "quat": quat_from_euler(0, 0, 0.7)})
-    start, act, farthest = info["pos"], stress.pd_hold_controller(e.dt), 0.0
+    start, act, farthest = info["pos"], stress.pd_hold_controller(e.dt, name in stress.WALLS), 0.0
     for _ in range(800):                                   # 8 s, pushed off at 0.7 m/s
         obs, _, crashed, _, info = e.step(act(obs))
         farthest = max(farthest, float(np.linalg.norm(info["pos"] - start)))
