@@ -178,15 +178,20 @@ def package_versions():
 
 
 def mark_latest(out):
-    """runs/latest names the newest run: a symlink, or a one-line text file where none can be made."""
-    latest = os.path.join(os.path.dirname(os.path.abspath(out)), "latest")
+    """runs/latest names the newest run: a symlink, or a one-line text file where none can be
+    made. It is made under a name of its own and renamed over the old one, so that runs starting
+    together in one folder (experiments.py) cannot trip over each other; it never stops a run."""
+    folder = os.path.dirname(os.path.abspath(out))
+    latest, mine = os.path.join(folder, "latest"), os.path.join(folder, f".latest-{os.getpid()}")
     try:
-        if os.path.islink(latest) or os.path.isfile(latest):
-            os.remove(latest)
-        os.symlink(os.path.basename(os.path.abspath(out)), latest)
+        try:
+            os.symlink(os.path.basename(os.path.abspath(out)), mine)
+        except OSError:
+            with open(mine, "w") as f:
+                f.write(os.path.abspath(out) + "\n")
+        os.replace(mine, latest)      # atomic: latest is the old run's or this one's, never missing
     except OSError:
-        with open(latest, "w") as f:
-            f.write(os.path.abspath(out) + "\n")
+        pass
 
 
 def clock(seconds):

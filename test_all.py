@@ -1192,6 +1192,23 @@ def test_damaged_run_folders_are_repaired_from_the_checkpoint(tmp_path):
         assert cfg["episodes"] == 6 and cfg["noise_switch"] == 3, name
 
 
+def test_runs_latest_names_the_newest_run_when_two_runs_start_together(tmp_path, monkeypatch):
+    (tmp_path / "seed0").mkdir(), (tmp_path / "seed1").mkdir()
+    (tmp_path / "latest").write_text("/somewhere/old\n")     # as a machine without symlinks left it
+    runs.mark_latest(str(tmp_path / "seed0"))
+    assert os.readlink(tmp_path / "latest") == "seed0"
+    real = os.symlink
+
+    def racing(src, dst):          # the other run of experiments.py links latest to its own folder first
+        if not os.path.lexists(tmp_path / "latest"):
+            real("seed0", tmp_path / "latest")
+        real(src, dst)
+    os.remove(tmp_path / "latest")
+    monkeypatch.setattr(os, "symlink", racing)
+    runs.mark_latest(str(tmp_path / "seed1"))
+    assert os.readlink(tmp_path / "latest") == "seed1" and not list(tmp_path.glob(".latest-*"))
+
+
 def test_resume_without_a_checkpoint_gives_one_line(tmp_path, capsys):
     out = str(tmp_path / "run")
     train.main(["--episodes", "2", "--out", out] + TINY)
@@ -2501,6 +2518,19 @@ def test_pd_flow_reads_back_the_body_velocity_the_flow_deck_saw():
     assert e.obs_dim == 33 and evaluate.baseline_factory("pd-flow")(0)(e.reset(seed=0)[0]).shape == (4,)
 
 
+def test_climb_sum_is_the_climb_summed_and_leaking_over_hold_time_by_hand():
+    with pytest.raises(ValueError, match="give flow_climb before it"):
+        sensors.make_env(obs_extras=["flow", "climb_sum"])
+    e = sensors.make_env(obs_extras=["flow", "flow_climb", "climb_sum"])
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0, 0, 0.5], "angvel": [0, 0, 0]})
+    keep, total = math.exp(-e.dt / sensors.HOLD_TIME), 0.0
+    for _ in range(60):                                    # climbing at first, then falling back
+        total = keep * total + e.dt * obs[-2]              # m s: the sum of the climb it reports
+        assert obs[-1] == pytest.approx(total, abs=1e-12)
+        obs = e.step(np.full(4, quadenv.HOVER_COMMAND - 0.02))[0]
+    assert total > 0.05
+
+
 def test_the_oracle_block_is_the_true_velocity_way_and_climb_in_the_flow_blocks_frames():
     e = sensors.make_env(obs_extras=["oracle_hold"])
     obs, _ = e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0], "vel": [0.5, 0.0, 0.2], "angvel": [0, 0, 0],
@@ -2781,7 +2811,8 @@ def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_afte
     def make():
         return sensors.make_env(reward="improved", action="hover", action_repeat=2, hover_authority=0.25,
                                 obs_extras=["prev_action", "range_delta", "range_rate", "flow", "gyro_bias",
-                                            "flow_velocity", "flow_position", "flow_climb", "oracle_hold"],
+                                            "flow_velocity", "flow_position", "flow_climb", "climb_sum",
+                                            "oracle_hold"],
                                 world=quadworld.World(quadworld.WORLDS["real-room"], 0.1, 0.1))
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)
