@@ -62,6 +62,7 @@ AUTHORITY_QUARTER = ["--preset", "robust", "--hover-authority", "0.25"]
 GYRO_BIAS = "prev_action,range_delta,range_rate,flow,gyro_bias,flow_velocity,flow_position,flow_climb"
 UNBIASED_FLOW = GYRO_BIAS.replace("gyro_bias", "unbiased_flow")    # the same, the estimate not an input
 ORACLE = "prev_action,range_delta,range_rate,flow,oracle_hold"    # the true velocity, way and climb instead
+CLIMB_SUM = "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position,flow_climb,climb_sum"
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -94,6 +95,9 @@ EXPERIMENTS = {
     "robust-oracle": (["--preset", "robust", "--obs-extras", ORACLE], (0, 1, 2),
                       "does the robust preset fly all at once when it is given the true velocity, way and "
                       "climb in place of the flow deck's (obs_extras oracle_hold, no sensor gives it)?"),
+    "robust-climb-sum": (["--preset", "robust", "--obs-extras", CLIMB_SUM], (0, 1, 2),
+                         "does the robust preset fly all at once, where it sinks, with its climb summed "
+                         "over time among its inputs (obs_extras climb_sum, a PID's integral)?"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),
