@@ -98,6 +98,8 @@ EXPERIMENTS = {
     "robust-climb-sum": (["--preset", "robust", "--obs-extras", CLIMB_SUM], (0, 1, 2),
                          "does the robust preset fly all at once, where it sinks, with its climb summed "
                          "over time among its inputs (obs_extras climb_sum, a PID's integral)?"),
+    "robust-hold-sums": (["--preset", "robust", "--obs-extras", CLIMB_SUM + ",way_sum"], (0, 1, 2),
+                         "robust-climb-sum with the way summed over time too (obs_extras way_sum)"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),

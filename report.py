@@ -45,6 +45,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-oracle": "the robust preset given the true velocity, way and climb in place of the flow deck's "
                      "(no sensor gives them)",
     "robust-climb-sum": "the robust preset with its climb summed over time among its inputs (climb_sum)",
+    "robust-hold-sums": "robust-climb-sum with its way summed over time too (way_sum)",
     "robust-mostly-together": "the robust preset, 8 in 10 of its episodes mild or severe together, not half",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "

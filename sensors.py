@@ -5,7 +5,8 @@ start, the gyro's bias as the attitude estimate sees it, and each rangefinder's 
 the robust preset has all but gyro_bias). "unbiased_flow" is gyro_bias with no inputs of its
 own: the flow velocity leaves the bias out, and the policy does not see the estimate.
 "climb_sum" is flow_climb summed over time, leaking over HOLD_TIME: the integral a PID on the
-height would keep, so that a drone heavier than hover can find its trim.
+height would keep, so that a drone heavier than hover can find its trim; "way_sum" the same of
+flow_position, in the frame of the drone's heading (the integral of a PID on the way).
 "oracle_hold" is no sensor: the true velocity, way and climb in flow_velocity's, flow_position's
 and flow_climb's frames, the reference stress.py's pd-hold-truth flies by (a PD's best case).
 
@@ -19,7 +20,7 @@ import math
 import env as quadenv
 
 NAMES = ("range_rate", "flow", "gyro_bias", "unbiased_flow", "flow_velocity", "flow_position", "flow_climb",
-         "climb_sum", "oracle_hold")
+         "climb_sum", "way_sum", "oracle_hold")
 BIASED = ("gyro_bias", "unbiased_flow")   # the blocks that estimate the gyro's bias for flow_velocity
 RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
 HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
@@ -95,7 +96,7 @@ class Sensors:
     def __init__(self, obs_extras):
         extras = list(obs_extras)
         for name, needs in (("flow_velocity", "flow"), ("flow_position", "flow_velocity"),
-                            ("flow_climb", "flow"), ("climb_sum", "flow_climb")):
+                            ("flow_climb", "flow"), ("climb_sum", "flow_climb"), ("way_sum", "flow_position")):
             if name in extras and needs not in extras[:extras.index(name)]:
                 raise ValueError(f"obs_extras {name} reads {needs}: give {needs} before it")
         for name in BIASED:
@@ -113,7 +114,7 @@ class Sensors:
         self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
         self.n = n
         self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2,
-                      "flow_climb": 1, "gyro_bias": 3, "unbiased_flow": 0, "climb_sum": 1,
+                      "flow_climb": 1, "gyro_bias": 3, "unbiased_flow": 0, "climb_sum": 1, "way_sum": 2,
                       "oracle_hold": 5}
         far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
@@ -127,11 +128,12 @@ class Sensors:
                        "gyro_bias": ([-bias] * 3, [bias] * 3),
                        "unbiased_flow": ([], []),
                        "climb_sum": ([-FLOW_MAX_HEIGHT * 1.1 * HOLD_TIME], [FLOW_MAX_HEIGHT * 1.1 * HOLD_TIME]),
+                       "way_sum": ([-far * HOLD_TIME] * 2, [far * HOLD_TIME] * 2),
                        "oracle_hold": ([-FLOW_VELOCITY_LIMIT] * 2 + [-far] * 2 + [-quadenv.ROOM_HEIGHT],
                                        [FLOW_VELOCITY_LIMIT] * 2 + [far] * 2 + [quadenv.ROOM_HEIGHT])}
         self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
                       "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0],
-                      "gyro_bias": [BIAS_SCALE] * 3, "unbiased_flow": [], "climb_sum": [HOLD_TIME],
+                      "gyro_bias": [BIAS_SCALE] * 3, "unbiased_flow": [], "climb_sum": [HOLD_TIME], "way_sum": [HOLD_TIME] * 2,
                       "oracle_hold": [1.0] * 5}
         self.reset()
 
@@ -142,7 +144,7 @@ class Sensors:
         self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
         self.pos = [0.0, 0.0]          # flow_position: at the start
         self.z0, self.climb = None, 0.0  # flow_climb: no height seen yet
-        self.climb_sum = 0.0           # climb_sum: nothing summed yet
+        self.climb_sum, self.way_sum = 0.0, [0.0, 0.0]   # climb_sum, way_sum: nothing summed yet
         self.bias, self.R_prev = [0.0, 0.0, 0.0], None   # gyro_bias: none known, no turn seen yet
         self.start = None              # oracle_hold: the true start, at the first observation
 
@@ -182,6 +184,9 @@ class Sensors:
         if name == "climb_sum":                        # m s: the climb summed, leaking like the way
             self.climb_sum = self.keep_pos * self.climb_sum + self.dt * self.climb
             return [self.climb_sum]
+        if name == "way_sum":                          # m s: the way summed in the world frame
+            self.way_sum = [self.keep_pos * w + self.dt * p for w, p in zip(self.way_sum, self.pos)]
+            return heading_frame(self.way_sum, self.R.tolist())
         if name == "oracle_hold":                      # the truth: v (R^T v)_xy, way, climb
             R, p, v = self.R.tolist(), self.qpos[:3].tolist(), self.qvel[:3].tolist()
             self.start = self.start or p
@@ -206,13 +211,13 @@ class Sensors:
         """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
         return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
                 "flow_position": self.pos, "flow_climb": [self.z0, self.climb],
-                "climb_sum": self.climb_sum,
+                "climb_sum": self.climb_sum, "way_sum": self.way_sum,
                 "gyro_bias": [self.bias, self.R_prev], "oracle_hold": self.start}
 
     def set_state(self, state):
         self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
         self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
-        self.climb_sum = state.get("climb_sum", 0.0)
+        self.climb_sum, self.way_sum = state.get("climb_sum", 0.0), state.get("way_sum", [0.0, 0.0])
         self.bias, self.R_prev = state["gyro_bias"]
         self.start = state.get("oracle_hold")
 

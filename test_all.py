@@ -2531,6 +2531,19 @@ def test_climb_sum_is_the_climb_summed_and_leaking_over_hold_time_by_hand():
     assert total > 0.05
 
 
+def test_way_sum_is_the_way_summed_and_leaking_over_hold_time_by_hand():
+    with pytest.raises(ValueError, match="give flow_position before it"):
+        sensors.make_env(obs_extras=["flow", "flow_velocity", "way_sum"])
+    e = sensors.make_env(obs_extras=["flow", "flow_velocity", "flow_position", "way_sum"])
+    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0, 0], "angvel": [0, 0, 0], "quat": LEVEL})
+    keep, total = math.exp(-e.dt / sensors.HOLD_TIME), np.zeros(2)
+    for _ in range(60):                                    # heading 0 throughout: its frame is the world's
+        total = keep * total + e.dt * obs[-4:-2]           # m s: the sum of the way it reports
+        assert obs[-2:] == pytest.approx(total, abs=1e-9)
+        obs = e.step(np.full(4, quadenv.HOVER_COMMAND))[0]
+    assert total[0] > 0.05
+
+
 def test_the_oracle_block_is_the_true_velocity_way_and_climb_in_the_flow_blocks_frames():
     e = sensors.make_env(obs_extras=["oracle_hold"])
     obs, _ = e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0], "vel": [0.5, 0.0, 0.2], "angvel": [0, 0, 0],
@@ -2812,7 +2825,7 @@ def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_afte
         return sensors.make_env(reward="improved", action="hover", action_repeat=2, hover_authority=0.25,
                                 obs_extras=["prev_action", "range_delta", "range_rate", "flow", "gyro_bias",
                                             "flow_velocity", "flow_position", "flow_climb", "climb_sum",
-                                            "oracle_hold"],
+                                            "way_sum", "oracle_hold"],
                                 world=quadworld.World(quadworld.WORLDS["real-room"], 0.1, 0.1))
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)
