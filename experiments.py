@@ -95,7 +95,7 @@ EXPERIMENTS = {
     "robust-oracle": (["--preset", "robust", "--obs-extras", ORACLE], (0, 1, 2),
                       "does the robust preset fly all at once when it is given the true velocity, way and "
                       "climb in place of the flow deck's (obs_extras oracle_hold, no sensor gives it)?"),
-    "robust-climb-sum": (["--preset", "robust", "--obs-extras", CLIMB_SUM], (0, 1, 2),
+    "robust-climb-sum": (["--preset", "robust", "--obs-extras", CLIMB_SUM], (0, 1, 2, 3, 4),
                          "does the robust preset fly all at once, where it sinks, with its climb summed "
                          "over time among its inputs (obs_extras climb_sum, a PID's integral)?"),
     "robust-hold-sums": (["--preset", "robust", "--obs-extras", CLIMB_SUM + ",way_sum"], (0, 1, 2),
