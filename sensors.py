@@ -217,9 +217,9 @@ class Sensors:
     def set_state(self, state):
         self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
         self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
-        self.climb_sum, self.way_sum = state.get("climb_sum", 0.0), state.get("way_sum", [0.0, 0.0])
+        self.climb_sum, self.way_sum = state["climb_sum"], state["way_sum"]
         self.bias, self.R_prev = state["gyro_bias"]
-        self.start = state.get("oracle_hold")
+        self.start = state["oracle_hold"]
 
 
 def make_env(**kwargs):

@@ -5,8 +5,9 @@ air and rooms it did not train on (world.py), at fixed test strengths; the rows 
 "beyond:" lie outside the robust preset's training ranges. A cell: flights contact-free for
 20 s, mean |roll| + |pitch|, mean speed. The columns: the shipped policies, yours if given,
 the PD, the PD with its velocity from the flow deck (the robust preset's sensors), the PD
-holding its start by the flow deck (pd-hold, pd-hold-bias) and by the true state
-(pd-hold-truth: no sensor gives it; what the PD does when its sensing is perfect), random.
+holding its start by the flow deck (pd-hold, pd-hold-bias, and pd-hold-walls, which also keeps
+off what its rangefinders see) and by the true state (pd-hold-truth: no sensor gives it; what
+the PD does when its sensing is perfect), random.
 """
 import os
 
@@ -70,10 +71,11 @@ SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "
 HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0,
            "wall_gain": 4.0, "wall_reach": 2.0}
 HOLD_INPUTS = ["flow", "flow_velocity", "flow_position", "flow_climb"]   # its last 5: v (2), way (2), climb
+UNBIASED_INPUTS = ["flow", "gyro_bias", *HOLD_INPUTS[1:]]                # the same, the gyro's bias left out
 HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS},
-         "pd-hold-bias": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]},
+         "pd-hold-bias": {"obs_extras": UNBIASED_INPUTS},
          "pd-hold-truth": {"obs_extras": ["oracle_hold"]},
-         "pd-hold-walls": {"obs_extras": ["flow", "gyro_bias", *HOLD_INPUTS[1:]]}}
+         "pd-hold-walls": {"obs_extras": UNBIASED_INPUTS}}
 WALLS = ("pd-hold-walls",)   # the holds that also keep off what the rangefinders see
 CONTROLLERS = (*evaluate.CONTROLLERS, *HOLDS)
 TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the flow deck",
@@ -153,7 +155,7 @@ def flight_lines(name, results):
     for r in results:
         far = np.linalg.norm(r["path"][:, :2] - r["path"][0, :2], axis=1).max()   # m, across the room
         end = (f"{r['time']:5.2f} s, no contact" if r["survived"] else
-               f"{r['time']:5.2f} s, touched {r.get('touched') or 'nothing (left the room)'} at "
+               f"{r['time']:5.2f} s, touched {r['touched'] or 'nothing (left the room)'} at "
                + "({:.2f}, {:.2f}, {:.2f}) m".format(*r["crash_pos"]))
         lines.append(f"{name:<14} seed {r['seed']}: {end}; {far:.2f} m from its start at most, "
                      f"mean speed {r['mean_speed']:.2f} m/s")
