@@ -100,6 +100,13 @@ EXPERIMENTS = {
                          "over time among its inputs (obs_extras climb_sum, a PID's integral)?"),
     "robust-hold-sums": (["--preset", "robust", "--obs-extras", CLIMB_SUM + ",way_sum"], (0, 1, 2),
                          "robust-climb-sum with the way summed over time too (obs_extras way_sum)"),
+    "robust-residual": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5"], (0, 1, 2),
+                        "does the robust preset fly all at once when its action corrects the hand-written "
+                        "pd-hold-walls (residual.py: HoldPD) by up to half the rotors' range around hover?"),
+    "robust-residual-burn-in": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5",
+                                 "--actor-delay", "100000"], (0,),   # one seed: it kept its start
+                                "robust-residual with its critic learning alone for the first 100,000 decisions, "
+                                "the actor's correction held at its start near 0 (Silver et al. 2018's burn-in)"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),

@@ -406,6 +406,8 @@ def load_agent(path):
     """(agent, its environment) of a checkpoint; one clear line if it is not one."""
     agent = runs.load_agent(path)
     e = sensors.make_env(**agent.env_kwargs)
+    if agent.env_kwargs.get("residual"):
+        runs.fail(f"{path}: its action corrects residual.py's HoldPD, which has no C version here")
     missing = [name for name in e.obs_extras if name not in MEMORY_BLOCKS]
     if missing:
         runs.fail(f"{path}: its memory input {missing[0]} has no C version here (export.py: MEMORY_BLOCKS)")

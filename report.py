@@ -46,6 +46,9 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
                      "(no sensor gives them)",
     "robust-climb-sum": "the robust preset with its climb summed over time among its inputs (climb_sum)",
     "robust-hold-sums": "robust-climb-sum with its way summed over time too (way_sum)",
+    "robust-residual": "the robust preset correcting pd-hold-walls (its action a residual on the PD's, "
+                       "up to 0.5 of u; unbiased flow)",
+    "robust-residual-burn-in": "robust-residual, its critic learning alone for the first 100,000 decisions",
     "robust-mostly-together": "the robust preset, 8 in 10 of its episodes mild or severe together, not half",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
@@ -583,7 +586,7 @@ def results_page(results, folder):
             "deck's way and climb (`pd-hold`; `pd-hold-bias`: its flow velocity without the gyro's bias, "
             "obs_extras `gyro_bias`, `sensors.py: body_rate`; `pd-hold-truth`: the same PD given the true "
             "velocity, way and climb, which no sensor gives, obs_extras `oracle_hold`; `pd-hold-walls`: pd-hold-bias "
-            "pushed off whatever its edge, top and bottom rangefinders see nearer than `stress.py: HOLD_PD`'s "
+            "pushed off whatever its edge, top and bottom rangefinders see nearer than `residual.py: HOLD_PD`'s "
             "wall_reach) and random from the same "
             "Table III starts in every world of `stress.py: STRESS`. A cell: flights "
             "contact-free for 20 s, mean \\|roll\\| + \\|pitch\\|, mean speed. Read the PDs beside "

@@ -222,7 +222,12 @@ class Sensors:
         self.start = state["oracle_hold"]
 
 
-def make_env(**kwargs):
-    """QuadEnv(**kwargs), with the Sensors its obs_extras need (none: the paper's inputs)."""
+def make_env(residual=0.0, residual_weight=0.0, **kwargs):
+    """QuadEnv(**kwargs), with the Sensors its obs_extras need (none: the paper's inputs); with a
+    residual scale, flown by residual.py's HoldPD, the agent's action its correction."""
     extras = kwargs.get("obs_extras", ())
-    return quadenv.QuadEnv(**kwargs, sensors=Sensors(extras) if set(extras) & set(NAMES) else None)
+    env = quadenv.QuadEnv(**kwargs, sensors=Sensors(extras) if set(extras) & set(NAMES) else None)
+    if not residual:
+        return env
+    import residual as corrected   # here, not above: residual.py reads evaluate.py, which reads this file
+    return corrected.ResidualEnv(env, residual, residual_weight)

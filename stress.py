@@ -27,6 +27,7 @@ if __name__ == "__main__":
 import env as quadenv
 import evaluate
 import figures
+import residual
 import sensors
 import world as quadworld
 
@@ -66,11 +67,8 @@ SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "
 # (obs_extras gyro_bias, sensors.py: body_rate). What a flow deck allows a hand-written controller.
 # pd-hold-truth: the same PD given the true velocity, way and climb (obs_extras oracle_hold).
 # pd-hold-walls: pd-hold-bias pushed off whatever its six edge, top and bottom rays see nearer
-# than wall_reach, wall_gain m/s^2 per m nearer. Its gains: a first guess, kept when a few
-# others flew all of the above no better; the walls' two: the second pair tried.
-HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0,
-           "wall_gain": 4.0, "wall_reach": 2.0}
-HOLD_INPUTS = ["flow", "flow_velocity", "flow_position", "flow_climb"]   # its last 5: v (2), way (2), climb
+# than wall_reach (residual.py: HoldPD, HOLD_PD; the PD the residual preset's agent corrects).
+HOLD_INPUTS = ["flow", *residual.HOLD_INPUTS]   # its last 5: v (2), way (2), climb
 UNBIASED_INPUTS = ["flow", "gyro_bias", *HOLD_INPUTS[1:]]                # the same, the gyro's bias left out
 HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS},
          "pd-hold-bias": {"obs_extras": UNBIASED_INPUTS},
@@ -85,29 +83,6 @@ TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the f
 COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", "pd-hold": "tab:cyan",
           "pd-hold-bias": "tab:gray", "pd-hold-truth": "black",
           "pd-hold-walls": "tab:brown", **figures.COLORS}
-
-
-def pd_hold_controller(dt, walls=False):
-    """pd-hold's controller, obs (S,) -> rotor commands (4,), a decision every dt s: PID on the
-    flow deck's way and climb since the start, its velocity the damping, the climb's rate the
-    height's; the tilt it asks for capped at HOLD_PD["max_tilt"]. walls: pushed off anything the
-    +-x, +-y, top and bottom rays (obs[15:21], layout a or b) see nearer than wall_reach."""
-    k, g, memory = HOLD_PD, 9.81, {"sum": np.zeros(3), "climb": None}
-    push = lambda r: k["wall_gain"] * max(0.0, k["wall_reach"] - r) if walls else 0.0   # m/s^2
-
-    def act(obs):
-        v, error = obs[-5:-3], obs[-3:]                       # v (2) m/s; way (2), climb (1) m
-        vz = 0.0 if memory["climb"] is None else (error[2] - memory["climb"]) / dt
-        memory["climb"], memory["sum"] = error[2], memory["sum"] + dt * error
-        ax, ay = -k["p"] * error[:2] - k["d"] * v - k["i"] * memory["sum"][:2]
-        az = -k["z_p"] * error[2] - k["z_d"] * vz - k["z_i"] * memory["sum"][2]
-        px, nx, py, ny, top, bottom = obs[15:21]              # m, body frame: +x, -x, +y, -y, up, down
-        ax, ay, az = ax + push(nx) - push(px), ay + push(ny) - push(py), az + push(bottom) - push(top)
-        pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
-        roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
-        T = quadenv.HOVER_COMMAND * (1 + az / g) / max(obs[8], 0.5)
-        return evaluate.pd_inner_loop(obs, roll_ref, pitch_ref, T)
-    return act
 
 
 def stress_env(kwargs, condition, max_steps):
@@ -212,7 +187,7 @@ def stress_controllers(names, chosen, checkpoint, run):
         print(f"{name}: {path}")
     for name in ("pd", "pd-flow", *HOLDS, "random"):
         if name in names:
-            factory = ((lambda seed, w=name in WALLS: pd_hold_controller(0.01, w)) if name in HOLDS   # 0.01 s
+            factory = ((lambda seed, w=name in WALLS: residual.HoldPD(0.01, w)) if name in HOLDS   # 0.01 s
                        else evaluate.baseline_factory(name))
             controllers[name] = (factory, HOLDS.get(name) or evaluate.BASELINE_ENV[name])
     return controllers, {n: evaluate.shown_path(p) for n, p in paths.items()}

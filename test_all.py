@@ -29,6 +29,7 @@ import ddpg_numpy as dd
 import env as quadenv
 import evaluate
 import figures
+import residual
 import runs
 import sensors
 import train
@@ -822,6 +823,32 @@ def test_update_every_k_decisions_learns_on_every_kth_step_only(tmp_path):
     for k, (steps, total) in updates.items():
         assert steps == sum(1 for t in range(total) if t % k == 0 and t + 1 >= 16), (k, steps)
     assert updates[3][0] < updates[1][0] / 2.5
+
+
+def test_learn_without_the_actor_steps_the_critic_and_its_target_and_leaves_mu_and_its_target():
+    agent, rng = small_agent(), np.random.default_rng(3)
+    fill(agent, 32, rng)
+    before = {n: getattr(agent, n).theta.copy() for n in ("actor", "actor_targ", "critic", "critic_targ")}
+    stats = agent.learn(actor=False)
+    assert math.isfinite(stats["actor_loss"]) and agent.steps == 1
+    for name, theta in before.items():
+        assert np.array_equal(getattr(agent, name).theta, theta) == name.startswith("actor"), name
+    agent.learn()
+    assert not np.array_equal(agent.actor.theta, before["actor"])
+
+
+def test_actor_delay_holds_the_actor_at_its_start_for_that_many_decisions(tmp_path):
+    actors = {}
+    for delay in (0, 100000):
+        out = str(tmp_path / f"d{delay}")
+        train.main(["--episodes", "2", "--actor-delay", str(delay), "--out", out] + TINY)
+        kept = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
+        with open(os.path.join(out, "config.json")) as f:
+            cfg = json.load(f)
+        fresh = train.make_agent(cfg, train.make_env(cfg))         # the actor the run began with
+        actors[delay] = np.array_equal(kept.actor.theta, fresh.actor.theta)
+        assert kept.steps > 0 and np.array_equal(kept.actor_targ.theta, fresh.actor_targ.theta) == actors[delay]
+    assert actors == {0: False, 100000: True}
 
 
 def test_a_run_inside_its_warm_up_says_so_at_the_start_and_the_end(tmp_path, capsys):
@@ -2564,7 +2591,7 @@ def test_pd_hold_walls_keeps_off_a_wall_its_rangefinders_see_and_pd_hold_does_no
     for walls in (False, True):                            # still, 1.2 m from the +x wall's ray
         obs, info = e.reset(seed=0, options={"pos": [3.2, 0.0, 3.0], "vel": [0, 0, 0], "angvel": [0, 0, 0],
                                              "quat": LEVEL})
-        act = stress.pd_hold_controller(e.dt, walls)
+        act = residual.HoldPD(e.dt, walls)
         for _ in range(300):
             obs, _, crashed, _, info = e.step(act(obs))
             assert not crashed
@@ -2578,13 +2605,78 @@ def test_pd_hold_flies_back_to_its_start_by_the_flow_deck_alone(name):
     e = sensors.make_env(**stress.HOLDS[name])
     obs, info = e.reset(seed=0, options={"pos": [0.0, 0.0, 2.0], "vel": [0.6, -0.4, 0.0],
                                          "angvel": [0, 0, 0], "quat": quat_from_euler(0, 0, 0.7)})
-    start, act, farthest = info["pos"], stress.pd_hold_controller(e.dt, name in stress.WALLS), 0.0
+    start, act, farthest = info["pos"], residual.HoldPD(e.dt, name in stress.WALLS), 0.0
     for _ in range(800):                                   # 8 s, pushed off at 0.7 m/s
         obs, _, crashed, _, info = e.step(act(obs))
         farthest = max(farthest, float(np.linalg.norm(info["pos"] - start)))
         assert not crashed
     back = np.linalg.norm(info["pos"] - start)              # part of the way: its way estimate leaks
     assert farthest > 0.2 and back < 0.7 * farthest and np.linalg.norm(info["vel"]) < 0.1, (farthest, back)
+
+
+RESIDUAL_EXTRAS = ["prev_action", "range_delta", "range_rate", "flow", "unbiased_flow", *residual.HOLD_INPUTS]
+
+
+def residual_env(scale=0.5, **kw):
+    return sensors.make_env(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS, residual=scale, **kw)
+
+
+def test_a_residual_of_zero_flies_as_hold_pd_does_and_a_residual_adds_scale_times_a_to_u():
+    e, alone = residual_env(0.5), sensors.make_env(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS)
+    assert isinstance(e, residual.ResidualEnv) and e.kwargs() == dict(alone.kwargs(), residual=0.5, residual_weight=0)
+    assert list(e.action_space.low) == [-1] * 4 and e.obs_dim == alone.obs_dim and e.dt == alone.dt == 0.02
+    start = {"pos": [1.0, -0.5, 2.5], "vel": [0.5, 0.2, 0.0], "angvel": [0, 0, 0.3], "quat": LEVEL}
+    obs, _ = e.reset(seed=4, options=start)
+    obs_alone, _ = alone.reset(seed=4, options=start)
+    pd = residual.HoldPD(alone.dt, walls=True)
+    for _ in range(200):                                   # 4 s: the PD alone, by hand
+        u = np.clip((pd(obs_alone) - quadenv.HOVER_COMMAND) / alone.authority, -1, 1)
+        obs_alone, r_alone, *_ = alone.step(u)
+        obs, r, *_ = e.step(np.zeros(4))
+        assert np.array_equal(obs, obs_alone) and r == r_alone
+    a = np.array([1.0, -1.0, 0.2, 0.0])
+    u_pd = (residual.HoldPD(e.dt, walls=True)(obs) - quadenv.HOVER_COMMAND) / e.authority   # a fresh PD's
+    e.pd.reset()
+    assert e.command(a) == pytest.approx(np.clip(u_pd + 0.5 * a, -1, 1))
+    assert np.array_equal(e.command(np.full(4, 50.0)), np.ones(4))   # u stays in [-1, 1]
+
+
+def test_the_residual_term_is_minus_its_weight_times_the_correction_squared():
+    start = {"pos": [0.0, 0.0, 3.0], "vel": [0, 0, 0], "angvel": [0, 0, 0], "quat": LEVEL}
+    a, rewards = np.array([0.5, -0.2, 0.0, 0.1]), {}
+    for weight in (0.0, 0.3):
+        e = residual_env(0.5, reward="improved", residual_weight=weight)
+        e.reset(seed=1, options=start)
+        _, rewards[weight], _, _, info = e.step(a)
+        assert info["reward_terms"]["residual"] == pytest.approx(-weight * 0.30)   # |a|^2 = 0.25 + 0.04 + 0.01
+        assert list(info["reward_terms"]) == e.reward_term_names()
+    assert rewards[0.3] == pytest.approx(rewards[0.0] - 0.3 * 0.30)
+
+
+def test_a_residual_episode_saved_mid_flight_continues_bit_for_bit_after_restoring():
+    e, rng = residual_env(0.3), np.random.default_rng(0)
+    e.reset(seed=2)
+    for _ in range(40):
+        e.step(rng.uniform(-1, 1, 4))
+    state, actions = json.loads(json.dumps(e.get_state())), rng.uniform(-1, 1, (60, 4))
+    straight = [e.step(a)[0] for a in actions]
+    other = residual_env(0.3)
+    other.reset(seed=99)
+    other.step(np.ones(4))                                 # its PD's memory now differs
+    other.set_state(state)
+    assert all(np.array_equal(other.step(a)[0], s) for a, s in zip(actions, straight))
+
+
+def test_a_residual_on_an_environment_hold_pd_cannot_fly_is_refused_in_one_line(tmp_path):
+    with pytest.raises(ValueError, match="needs --action hover"):
+        sensors.make_env(action="hover", obs_extras=["flow", "flow_velocity", "flow_position", "flow_climb"],
+                         residual=0.5)   # no unbiased flow: the PD would fly on the gyro's bias
+    with pytest.raises(ValueError, match="needs --action hover"):
+        sensors.make_env(obs_extras=RESIDUAL_EXTRAS, residual=0.5)   # rotor commands, not u
+    p = subprocess.run([sys.executable, os.path.join(HERE, "train.py"), "--preset", "robust", "--residual", "0.5",
+                        "--out", str(tmp_path / "run")], capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "argument --residual: needs" in p.stderr
+    assert not (tmp_path / "run").exists()
 
 
 def test_flow_velocity_solves_the_flow_reading_for_the_velocity_by_hand():
@@ -2734,6 +2826,18 @@ def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, cap
     assert export.main([str(tmp_path / "fv.npz"), "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "flow_velocity has no C version" in err[0]
+
+
+def test_export_refuses_a_residual_policy_in_one_line(tmp_path, capsys):
+    import export
+    e = residual_env(0.5)
+    agent = DDPG(e.obs_dim, e.act_dim, hidden=[4])
+    agent.env_kwargs = e.kwargs()
+    agent.save(str(tmp_path / "res.npz"))
+    assert export.main([str(tmp_path / "res.npz"), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "HoldPD, which has no C version" in err[0]
+    assert not (tmp_path / "c").exists()
 
 
 def test_velocity_weight_scales_the_improved_rewards_velocity_penalty_only():

@@ -23,6 +23,7 @@ if __name__ == "__main__":
     runs.import_mujoco_or_exit("train.py")      # a bad MUJOCO_GL: one line, before any work
 import env as quadenv
 import evaluate
+import residual               # the residual preset's hand-written controller
 import sensors                # the robust preset's extra inputs
 import world as quadworld     # the robust preset's world that varies
 
@@ -53,6 +54,10 @@ SETTINGS = {
                                      "4 m^2) (0: none)"),
     "obs_extras": ("", "prev_action,range_delta",
                    f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
+    "residual": (0.0, 0.0, "the agent's action corrects a hand-written controller's (residual.py: HoldPD) "
+                           "by up to this much of u on each rotor (0: the agent flies alone)"),
+    "residual_weight": (0.0, 0.0, "with --residual: the weight of the reward's -|a|^2 per decision on the "
+                                  "correction a (0: none)"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
                                     "nominal (the paper's) or one that varies"),
     # the agent, Table I, Fig. 4, 5
@@ -73,6 +78,8 @@ SETTINGS = {
     "warmup": (0, 5000, "steps of uniformly random actions before the first update"),
     "curriculum": (0, 300, "episodes over which starts move from Table III to Table II"),
     "world_ramp": (0, 0, "episodes over which the world's ranges widen from nominal to full"),
+    "actor_delay": (0, 0, "decisions before the actor's first step: until then the critic learns alone "
+                          "the value of what the actor does at its start (a residual's burn-in; 0: none)"),
     "update_every": (1, 2, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
     "eval_starts": (10, 10, "Table III starts of each validation (seeds 50000 on)"),
@@ -130,7 +137,7 @@ def train(cfg, agent, env, run):
         run.check_transition(s2, r)                       # never store a non-finite transition
         agent.remember(s, a, r, s2, terminated)           # a time limit is not terminal
         learning = run.total_steps >= cfg["warmup"] and run.total_steps % cfg["update_every"] == 0
-        stats = agent.learn() if learning else None       # eq. (3)-(6), every K-th decision
+        stats = agent.learn(actor=run.total_steps >= cfg["actor_delay"]) if learning else None   # eq. (3)-(6)
         s = s2                                            # the easy-to-miss line
         run.after_step(r, info, stats)
         if terminated or truncated:
@@ -248,7 +255,8 @@ def make_env(cfg, world=None, yardstick=True):
                             hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
                             action_weight=cfg["action_weight"],
                             world=quadworld.World(ranges, *hold) if ranges or any(hold) else None,
-                            yardstick=yardstick)
+                            yardstick=yardstick, residual=cfg["residual"],
+                            residual_weight=cfg["residual_weight"])
 
 
 def make_agent(cfg, env):
@@ -305,6 +313,9 @@ def new_config(given):
         sensors.Sensors(extras)          # the order its blocks need (flow before flow_velocity)
     except ValueError as e:
         runs.fail(f"argument --obs-extras: {e}")
+    problem = cfg["residual"] and residual.problem(cfg["action"], extras)
+    if problem:
+        runs.fail(f"argument --residual: {problem}")
     return cfg
 
 
