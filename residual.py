@@ -100,6 +100,7 @@ class ResidualEnv:
     def reset(self, seed=None, options=None):
         self.pd.reset()
         self.obs, info = self.env.reset(seed=seed, options=options)
+        info["reward_terms"]["residual"] = 0.0
         return self.obs, info
 
     def step(self, action):

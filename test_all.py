@@ -2667,6 +2667,17 @@ def test_a_residual_episode_saved_mid_flight_continues_bit_for_bit_after_restori
     assert all(np.array_equal(other.step(a)[0], s) for a, s in zip(actions, straight))
 
 
+def test_a_residual_run_trains_logs_its_term_and_resumes(tmp_path):
+    out, flags = str(tmp_path / "r"), ["--preset", "robust", "--obs-extras", ",".join(RESIDUAL_EXTRAS),
+                                       "--residual", "0.5", "--residual-weight", "0.1", "--warmup", "0",
+                                       "--eval-every", "0"] + TINY
+    assert train.main(["--episodes", "2", "--out", out] + flags) == 0
+    assert train.main(["--resume", out, "--episodes", "3"]) == 0
+    rows = read_log(out)
+    assert len(rows) == 3 and all(float(row["r_residual"]) < 0 for row in rows)
+    assert dd.DDPG.load(os.path.join(out, "checkpoint.npz")).env_kwargs["residual_weight"] == 0.1
+
+
 def test_a_residual_on_an_environment_hold_pd_cannot_fly_is_refused_in_one_line(tmp_path):
     with pytest.raises(ValueError, match="needs --action hover"):
         sensors.make_env(action="hover", obs_extras=["flow", "flow_velocity", "flow_position", "flow_climb"],
