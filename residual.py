@@ -29,10 +29,14 @@ class HoldPD:
     flow deck's way and climb since the start (the observation's last 5 inputs), its velocity
     the damping, the climb's rate the height's; the tilt it asks for capped at
     HOLD_PD["max_tilt"]. walls: pushed off anything the +-x, +-y, top and bottom rays
-    (obs[15:21], layout a or b) see nearer than wall_reach, wall_gain m/s^2 per m nearer."""
+    (obs[15:21], layout a or b) see nearer than wall_reach, wall_gain m/s^2 per m nearer.
+    blind_at: where the flow deck's valid flag sits in obs (flow_valid_at), or None. While it
+    is 0 (above the ranger's 4 m, tilted past the camera's view) the velocity and the way are
+    the last ones seen, stale, and acting on them can run the drone away; with blind_at the PD
+    leaves them out then: it levels, and holds its height and the walls' push."""
 
-    def __init__(self, dt, walls=False):
-        self.dt, self.walls = dt, walls
+    def __init__(self, dt, walls=False, blind_at=None):
+        self.dt, self.walls, self.blind_at = dt, walls, blind_at
         self.reset()
 
     def reset(self):
@@ -46,6 +50,8 @@ class HoldPD:
     def __call__(self, obs):
         k, g = HOLD_PD, 9.81
         v, error = obs[-5:-3], obs[-3:]                       # v (2) m/s; way (2), climb (1) m
+        if self.blind_at is not None and obs[self.blind_at] == 0.0:   # the deck sees nothing now
+            v, error = np.zeros(2), np.array([0.0, 0.0, error[2]])
         vz = 0.0 if self.climb is None else (error[2] - self.climb) / self.dt
         self.climb, self.sum = error[2], self.sum + self.dt * error
         ax, ay = -k["p"] * error[:2] - k["d"] * v - k["i"] * self.sum[:2]
@@ -74,19 +80,35 @@ def problem(action, obs_extras):
     return None
 
 
+def flow_valid_at(env):
+    """The index of the flow deck's valid flag (the flow block's 4th entry) in env's observation."""
+    before = env.obs_extras[:env.obs_extras.index("flow")]
+    return 15 + env.n_ranges + sum(env.extra_sizes[e] for e in before) + 3
+
+
+BASES = ("pd-hold-walls", "pd-hold-sighted")   # what a residual corrects: stress.py's two PDs
+
+
+def base_pd(name, env):
+    """The HoldPD stress.py's column `name` flies, for env: pd-hold-walls acts on the deck's last
+    reading while it is blind, pd-hold-sighted only on what it sees."""
+    return HoldPD(env.dt, walls=True, blind_at=flow_valid_at(env) if name == "pd-hold-sighted" else None)
+
+
 class ResidualEnv:
     """env (a QuadEnv of action="hover" whose observation ends with HOLD_INPUTS) flown by
-    HoldPD(walls=True), the agent's action a correction of up to `scale` on each rotor's u;
+    the HoldPD of stress.py's column `base`, the agent's action a correction of up to `scale` on each rotor's u;
     the reward adds the term "residual", -weight |a|^2 per decision.
     Everything but the action, its space, reset, step and the saved state is env's."""
 
-    def __init__(self, env, scale, weight=0.0):
+    def __init__(self, env, scale, weight=0.0, base="pd-hold-walls"):
         if problem(env.action_kind, env.obs_extras):
             raise ValueError(problem(env.action_kind, env.obs_extras))
-        if not 0.0 < float(scale) <= 2.0 or not float(weight) >= 0.0:
-            raise ValueError(f"residual must be in (0, 2] and its weight >= 0, got {scale}, {weight}")
-        self.env, self.scale, self.weight = env, float(scale), float(weight)
-        self.pd, self.obs = HoldPD(env.dt, walls=True), None
+        if not 0.0 < float(scale) <= 2.0 or not float(weight) >= 0.0 or base not in BASES:
+            raise ValueError(f"residual must be in (0, 2], its weight >= 0 and its PD one of "
+                             f"{', '.join(BASES)}, got {scale}, {weight}, {base!r}")
+        self.env, self.scale, self.weight, self.base = env, float(scale), float(weight), base
+        self.pd, self.obs = base_pd(base, env), None
         self.action_space = quadenv.Box(-np.ones(env.act_dim), np.ones(env.act_dim))
 
     def __getattr__(self, name):    # what is not the residual's is the environment's
@@ -116,7 +138,7 @@ class ResidualEnv:
         return [*self.env.reward_term_names(), "residual"]
 
     def kwargs(self):
-        return dict(self.env.kwargs(), residual=self.scale, residual_weight=self.weight)
+        return dict(self.env.kwargs(), residual=self.scale, residual_weight=self.weight, residual_pd=self.base)
 
     def get_state(self):
         return dict(self.env.get_state(), residual=self.pd.get_state())

@@ -222,7 +222,7 @@ class Sensors:
         self.start = state["oracle_hold"]
 
 
-def make_env(residual=0.0, residual_weight=0.0, **kwargs):
+def make_env(residual=0.0, residual_weight=0.0, residual_pd="pd-hold-walls", **kwargs):
     """QuadEnv(**kwargs), with the Sensors its obs_extras need (none: the paper's inputs); with a
     residual scale, flown by residual.py's HoldPD, the agent's action its correction."""
     extras = kwargs.get("obs_extras", ())
@@ -230,4 +230,4 @@ def make_env(residual=0.0, residual_weight=0.0, **kwargs):
     if not residual:
         return env
     import residual as corrected   # here, not above: residual.py reads evaluate.py, which reads this file
-    return corrected.ResidualEnv(env, residual, residual_weight)
+    return corrected.ResidualEnv(env, residual, residual_weight, residual_pd)

@@ -5,8 +5,9 @@ air and rooms it did not train on (world.py), at fixed test strengths; the rows 
 "beyond:" lie outside the robust preset's training ranges. A cell: flights contact-free for
 20 s, mean |roll| + |pitch|, mean speed. The columns: the shipped policies, yours if given,
 the PD, the PD with its velocity from the flow deck (the robust preset's sensors), the PD
-holding its start by the flow deck (pd-hold, pd-hold-bias, and pd-hold-walls, which also keeps
-off what its rangefinders see) and by the true state (pd-hold-truth: no sensor gives it; what
+holding its start by the flow deck (pd-hold, pd-hold-bias, pd-hold-walls, which also keeps
+off what its rangefinders see, and pd-hold-sighted, which acts on the deck only while it sees:
+residual.py) and by the true state (pd-hold-truth: no sensor gives it; what
 the PD does when its sensing is perfect), random.
 """
 import os
@@ -73,16 +74,18 @@ UNBIASED_INPUTS = ["flow", "gyro_bias", *HOLD_INPUTS[1:]]                # the s
 HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS},
          "pd-hold-bias": {"obs_extras": UNBIASED_INPUTS},
          "pd-hold-truth": {"obs_extras": ["oracle_hold"]},
-         "pd-hold-walls": {"obs_extras": UNBIASED_INPUTS}}
-WALLS = ("pd-hold-walls",)   # the holds that also keep off what the rangefinders see
+         "pd-hold-walls": {"obs_extras": UNBIASED_INPUTS},
+         "pd-hold-sighted": {"obs_extras": UNBIASED_INPUTS}}
+WALLS = residual.BASES   # the holds that also keep off what the rangefinders see
 CONTROLLERS = (*evaluate.CONTROLLERS, *HOLDS)
 TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the flow deck",
         "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias",
         "pd-hold-truth": "pd-hold on the true state (no sensor)",
-        "pd-hold-walls": "pd-hold-bias, pushed off what its rangefinders see"}
+        "pd-hold-walls": "pd-hold-bias, pushed off what its rangefinders see",
+        "pd-hold-sighted": "pd-hold-walls, on its flow deck only while it sees"}
 COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", "pd-hold": "tab:cyan",
           "pd-hold-bias": "tab:gray", "pd-hold-truth": "black",
-          "pd-hold-walls": "tab:brown", **figures.COLORS}
+          "pd-hold-walls": "tab:brown", "pd-hold-sighted": "tab:pink", **figures.COLORS}
 
 
 def stress_env(kwargs, condition, max_steps):
@@ -171,6 +174,12 @@ def save_stress_figure(cells, out, seconds, sources):
     return path
 
 
+def hold_factory(name):
+    """factory(seed) -> the HoldPD of the column `name`, a decision every 0.01 s step."""
+    e = sensors.make_env(**HOLDS[name])
+    return lambda seed: residual.base_pd(name, e) if name in WALLS else residual.HoldPD(e.dt)
+
+
 def stress_controllers(names, chosen, checkpoint, run):
     """({name: (factory(seed), env kwargs)}, {name: checkpoint}): the shipped policies, yours
     (run or checkpoint), then the PDs and random in their environments; with chosen
@@ -187,8 +196,7 @@ def stress_controllers(names, chosen, checkpoint, run):
         print(f"{name}: {path}")
     for name in ("pd", "pd-flow", *HOLDS, "random"):
         if name in names:
-            factory = ((lambda seed, w=name in WALLS: residual.HoldPD(0.01, w)) if name in HOLDS   # 0.01 s
-                       else evaluate.baseline_factory(name))
+            factory = (hold_factory(name) if name in HOLDS else evaluate.baseline_factory(name))
             controllers[name] = (factory, HOLDS.get(name) or evaluate.BASELINE_ENV[name])
     return controllers, {n: evaluate.shown_path(p) for n, p in paths.items()}
 

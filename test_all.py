@@ -2623,7 +2623,8 @@ def residual_env(scale=0.5, **kw):
 
 def test_a_residual_of_zero_flies_as_hold_pd_does_and_a_residual_adds_scale_times_a_to_u():
     e, alone = residual_env(0.5), sensors.make_env(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS)
-    assert isinstance(e, residual.ResidualEnv) and e.kwargs() == dict(alone.kwargs(), residual=0.5, residual_weight=0)
+    assert isinstance(e, residual.ResidualEnv) and e.kwargs() == dict(alone.kwargs(), residual=0.5, residual_weight=0,
+                                                                     residual_pd="pd-hold-walls")
     assert list(e.action_space.low) == [-1] * 4 and e.obs_dim == alone.obs_dim and e.dt == alone.dt == 0.02
     start = {"pos": [1.0, -0.5, 2.5], "vel": [0.5, 0.2, 0.0], "angvel": [0, 0, 0.3], "quat": LEVEL}
     obs, _ = e.reset(seed=4, options=start)
@@ -2651,6 +2652,26 @@ def test_the_residual_term_is_minus_its_weight_times_the_correction_squared():
         assert info["reward_terms"]["residual"] == pytest.approx(-weight * 0.30)   # |a|^2 = 0.25 + 0.04 + 0.01
         assert list(info["reward_terms"]) == e.reward_term_names()
     assert rewards[0.3] == pytest.approx(rewards[0.0] - 0.3 * 0.30)
+
+
+def test_pd_hold_sighted_leaves_out_the_decks_stale_velocity_and_way_while_it_is_blind():
+    import stress
+    e = sensors.make_env(**stress.HOLDS["pd-hold-sighted"])
+    at = residual.flow_valid_at(e)
+    for z, valid in ((2.0, 1.0), (4.5, 0.0)):                        # the ranger reads up to 4 m
+        obs, _ = e.reset(seed=0, options={"pos": [0.0, 0.0, z], "vel": [0, 0, 0], "angvel": [0, 0, 0],
+                                          "quat": LEVEL})
+        obs, *_ = e.step(np.full(4, quadenv.HOVER_COMMAND))
+        assert obs[at] == valid and obs[at - 3:at + 1].tolist() == e.sensors.seen
+    obs = obs.copy()
+    obs[-5:-1] = [0.8, -0.3, 1.5, 0.7]                                 # a held velocity and way
+    level = obs.copy()
+    level[-5:-1] = 0.0
+    sighted = residual.base_pd("pd-hold-sighted", e)
+    assert np.array_equal(sighted(obs), residual.HoldPD(e.dt, walls=True)(level))          # blind
+    assert not np.array_equal(residual.base_pd("pd-hold-walls", e)(obs), residual.HoldPD(e.dt, walls=True)(level))
+    obs[at] = 1.0                                                      # seeing: the same as pd-hold-walls
+    assert np.array_equal(residual.base_pd("pd-hold-sighted", e)(obs), residual.HoldPD(e.dt, walls=True)(obs))
 
 
 def test_a_residual_episode_saved_mid_flight_continues_bit_for_bit_after_restoring():

@@ -56,6 +56,8 @@ SETTINGS = {
                    f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
     "residual": (0.0, 0.0, "the agent's action corrects a hand-written controller's (residual.py: HoldPD) "
                            "by up to this much of u on each rotor (0: the agent flies alone)"),
+    "residual_pd": ("pd-hold-walls", "pd-hold-walls", "with --residual: the PD it corrects, stress.py's "
+                                                      "pd-hold-walls or pd-hold-sighted (residual.py: base_pd)"),
     "residual_weight": (0.0, 0.0, "with --residual: the weight of the reward's -|a|^2 per decision on the "
                                   "correction a (0: none)"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
@@ -103,7 +105,7 @@ SETTINGS = {
 }
 RUN_CONTROL = ("episodes", "max_minutes", "decisions", "checkpoint_every", "report_every", "stop_after")
 CHOICES = {"reward": quadenv.REWARDS, "layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
-           "world": tuple(quadworld.WORLDS), "actor_out": ("clip", "tanh", "sigmoid"),
+           "world": tuple(quadworld.WORLDS), "residual_pd": residual.BASES, "actor_out": ("clip", "tanh", "sigmoid"),
            "dtype": ("float32", "float64")}
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
 IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
@@ -256,7 +258,7 @@ def make_env(cfg, world=None, yardstick=True):
                             action_weight=cfg["action_weight"],
                             world=quadworld.World(ranges, *hold) if ranges or any(hold) else None,
                             yardstick=yardstick, residual=cfg["residual"],
-                            residual_weight=cfg["residual_weight"])
+                            residual_weight=cfg["residual_weight"], residual_pd=cfg["residual_pd"])
 
 
 def make_agent(cfg, env):
