@@ -107,6 +107,12 @@ EXPERIMENTS = {
                                  "--actor-delay", "100000"], (0,),   # one seed: it kept its start
                                 "robust-residual with its critic learning alone for the first 100,000 decisions, "
                                 "the actor's correction held at its start near 0 (Silver et al. 2018's burn-in)"),
+    "robust-residual-weight": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5",
+                                "--residual-weight", "0.2"], (0,),   # a probe
+                               "robust-residual with -0.2 |a|^2 in its reward: does a correction that costs "
+                               "keep the PD's flight where the PD is right?"),
+    "robust-residual-0.15": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.15"], (0,),   # a probe
+                             "robust-residual with corrections of up to 0.15 of u, not 0.5"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),
