@@ -49,7 +49,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-residual": "the robust preset correcting pd-hold-walls (its action a residual on the PD's, "
                        "up to 0.5 of u; unbiased flow)",
     "robust-residual-burn-in": "robust-residual, its critic learning alone for the first 100,000 decisions",
-    "robust-residual-weight": "robust-residual, -0.2 |a|^2 on the correction in its reward",
+    "robust-residual-weight": "robust-residual, -0.2 \\|a\\|^2 on the correction in its reward",
     "robust-residual-0.15": "robust-residual, corrections of up to 0.15 of u",
     "robust-mostly-together": "the robust preset, 8 in 10 of its episodes mild or severe together, not half",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
