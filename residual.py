@@ -22,6 +22,8 @@ import evaluate
 HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0,
            "wall_gain": 4.0, "wall_reach": 2.0}
 HOLD_INPUTS = ("flow_velocity", "flow_position", "flow_climb")   # its last 5 inputs: v (2), way (2), climb
+GRAVITY = 9.81       # m/s^2: an acceleration asked for over GRAVITY is the tilt that gives it
+UPRIGHT_FLOOR = 0.5  # R22 below which the collective's tilt boost 1 / R22 grows no more (2x at most)
 
 
 class HoldPD:
@@ -48,7 +50,7 @@ class HoldPD:
         return k["wall_gain"] * max(0.0, k["wall_reach"] - r) if self.walls else 0.0
 
     def __call__(self, obs):
-        k, g = HOLD_PD, 9.81
+        k, g = HOLD_PD, GRAVITY
         v, error = obs[-5:-3], obs[-3:]                       # v (2) m/s; way (2), climb (1) m
         if self.blind_at is not None and obs[self.blind_at] == 0.0:   # the deck sees nothing now
             v, error = np.zeros(2), np.array([0.0, 0.0, error[2]])
@@ -61,7 +63,7 @@ class HoldPD:
         ax, ay, az = ax + push(nx) - push(px), ay + push(ny) - push(py), az + push(bottom) - push(top)
         pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
         roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
-        T = quadenv.HOVER_COMMAND * (1 + az / g) / max(obs[8], 0.5)
+        T = quadenv.HOVER_COMMAND * (1 + az / g) / max(obs[8], UPRIGHT_FLOOR)
         return evaluate.pd_inner_loop(obs, roll_ref, pitch_ref, T)
 
     def get_state(self):
