@@ -261,6 +261,9 @@ struct quad_memory {{
     float pos[2];                           /* flow_position: the way since the start, world frame, m */
     float z0, climb;                        /* flow_climb: the first valid height, the climb since, m */
     int started, z0_seen;                   /* 0 until the first decision, the first valid height */
+    float bias[3];                          /* gyro_bias, unbiased_flow: the gyro's bias, rad/s */
+    float R_prev[9];                        /* and R at the last decision, row-major */
+    int R_prev_seen;                        /* 0 until R is seen once: no turn to measure yet */
 }};
 
 void quad_memory_reset(struct quad_memory *m);
@@ -275,33 +278,38 @@ void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BAS
 """
 
 
-MEMORY_BLOCKS = {   # name: (its size, what it holds, the loop's body for the block at obs[o])
-    "prev_action": ("QUAD_POLICY_ACT_DIM", "the command sent at the last decision, around hover",
+MEMORY_BLOCKS = {   # name: (its size, what it holds, a statement once per decision before the block's
+    # loop, the loop's body for the block at obs[o]; {gyro_x}, {gyro_y}: the gyro flow_velocity reads)
+    "prev_action": ("QUAD_POLICY_ACT_DIM", "the command sent at the last decision, around hover", "",
                     "obs[{o} + k] = prev_action ? around_hover(prev_action[k]) : 0.0f;"),
-    "range_delta": ("QUAD_MEMORY_RANGES", "m, each range's change since the last decision",
+    "range_delta": ("QUAD_MEMORY_RANGES", "m, each range's change since the last decision", "",
                     "obs[{o} + k] = delta[k];"),
-    "range_rate": ("QUAD_MEMORY_RANGES", "m/s, each range's rate, low-passed so noise averages out",
+    "range_rate": ("QUAD_MEMORY_RANGES", "m/s, each range's rate, low-passed so noise averages out", "",
                    "m->rate[k] = RATE_KEEP * m->rate[k] + (1.0f - RATE_KEEP) * delta[k] / DT;\n"
                    "        obs[{o} + k] = m->rate[k];"),
-    "flow": ("QUAD_MEMORY_FLOW", "the flow deck's reading, a sensor: passed through from base",
+    "flow": ("QUAD_MEMORY_FLOW", "the flow deck's reading, a sensor: passed through from base", "",
              "obs[{o} + k] = base[QUAD_MEMORY_PAPER_DIM + k];"),
+    "gyro_bias": ("3", "rad/s, the gyro's bias: the gyro less the rate R turned at, low-passed",
+                  "estimate_bias(m, R, gyro);",
+                  "obs[{o} + k] = m->bias[k];"),
+    "unbiased_flow": ("0", "gyro_bias's estimate, unseen: for flow_velocity to leave out",
+                      "estimate_bias(m, R, gyro);", ""),
     "flow_velocity": ("2", "m/s, the body's velocity over the floor that the flow and the gyro give, "
-                           "low-passed as range_rate, held while the deck is blind",
+                           "low-passed as range_rate, held while the deck is blind", "",
                       "if (flow[3] != 0.0f)   /* valid: (omega_y - flow_x) h, (-omega_x - flow_y) h */\n"
                       "            m->flow_v[k] = RATE_KEEP * m->flow_v[k] + (1.0f - RATE_KEEP)\n"
-                      "                           * ((k == 0 ? gyro[1] - flow[0] : -gyro[0] - flow[1]) * flow[2]);\n"
+                      "                           * ((k == 0 ? {gyro_y} - flow[0] : -{gyro_x} - flow[1]) * flow[2]);\n"
                       "        obs[{o} + k] = m->flow_v[k];"),
     "flow_position": ("2", "m, the way since the start: flow_velocity turned into the world by R and "
                            "integrated, leaking, then seen from the heading",
-                      "if (k == 0)   /* sensors.dead_reckon; blind: only the leak */\n"
-                      "            for (int j = 0; j < 2; j++)\n"
-                      "                m->pos[j] = POS_KEEP * m->pos[j] + (flow[3] != 0.0f ? DT * (R[3 * j] * m->flow_v[0]\n"
-                      "                            + R[3 * j + 1] * m->flow_v[1]) : 0.0f);\n"
-                      "        float yaw = atan2f(R[3], R[0]);   /* sensors.heading_frame */\n"
+                      "for (int j = 0; j < 2; j++)   /* sensors.dead_reckon; blind: only the leak */\n"
+                      "        m->pos[j] = POS_KEEP * m->pos[j] + (flow[3] != 0.0f ? DT * (R[3 * j] * m->flow_v[0]\n"
+                      "                    + R[3 * j + 1] * m->flow_v[1]) : 0.0f);",
+                      "float yaw = atan2f(R[3], R[0]);   /* sensors.heading_frame */\n"
                       "        obs[{o} + k] = k == 0 ? cosf(yaw) * m->pos[0] + sinf(yaw) * m->pos[1]\n"
                       "                              : -sinf(yaw) * m->pos[0] + cosf(yaw) * m->pos[1];"),
     "flow_climb": ("1", "m, the deck's height along its axis made vertical (x R_22), less its first valid "
-                        "one; held while blind",
+                        "one; held while blind", "",
                    "if (flow[3] != 0.0f) {{\n"
                    "            if (!m->z0_seen)\n"
                    "                m->z0 = flow[2] * R[8], m->z0_seen = 1;\n"
@@ -311,21 +319,60 @@ MEMORY_BLOCKS = {   # name: (its size, what it holds, the loop's body for the bl
 }
 
 
+BIAS_C = """
+/* D[i][j] of D = R0^T R1 (R0, R1 row-major): sum over k of R0[k][i] R1[k][j] */
+static inline float turned(const float R0[9], const float R1[9], int i, int j)
+{
+    return R0[i] * R1[j] + R0[3 + i] * R1[3 + j] + R0[6 + i] * R1[6 + j];
+}
+
+/* The body rates w (3,) rad/s that turn R0 into R1 in DT (sensors.body_rate): the skew part
+   of D = R0^T R1, which is I + [w]x DT for a small turn */
+static void body_rate(const float R0[9], const float R1[9], float w[3])
+{
+    w[0] = (turned(R0, R1, 2, 1) - turned(R0, R1, 1, 2)) / (2.0f * DT);
+    w[1] = (turned(R0, R1, 0, 2) - turned(R0, R1, 2, 0)) / (2.0f * DT);
+    w[2] = (turned(R0, R1, 1, 0) - turned(R0, R1, 0, 1)) / (2.0f * DT);
+}
+
+/* gyro_bias (and unbiased_flow, its estimate unseen): the gyro less the rate R turned at since
+   the last decision, low-passed. R stands for an exact attitude estimate, so what is left is
+   the gyro's bias and its noise, and the noise averages out. Once per block, as sensors.py. */
+static void estimate_bias(struct quad_memory *m, const float R[9], const float gyro[3])
+{
+    if (m->R_prev_seen) {
+        float w[3];
+
+        body_rate(m->R_prev, R, w);
+        for (int k = 0; k < 3; k++)
+            m->bias[k] = BIAS_KEEP * m->bias[k] + (1.0f - BIAS_KEEP) * (gyro[k] - w[k]);
+    }
+    for (int i = 0; i < 9; i++)
+        m->R_prev[i] = R[i];
+    m->R_prev_seen = 1;
+}
+"""
+
+
 def memory_source_text(e):
     """quad_memory.c: one loop per memory block, in the observation's order (env.QuadEnv._observation)."""
+    biased = bool(set(sensors.BIASED) & set(e.obs_extras))   # flow_velocity: the gyro less its bias
+    gyro = {f"gyro_{x}": f"(gyro[{k}] - m->bias[{k}])" if biased else f"gyro[{k}]" for k, x in enumerate("xy")}
     loops, o = [], 15 + e.n_ranges
     for name in e.obs_extras:
-        size, what, body = MEMORY_BLOCKS[name]
+        size, what, once, body = MEMORY_BLOCKS[name]
         width = e.extra_sizes[name]
-        loops.append(f"    /* {name}: obs[{o} .. {o + width - 1}], {what} */\n"
-                     f"    for (int k = 0; k < {size}; k++) {{\n        {body.format(o=o)}\n    }}")
+        where = f"obs[{o} .. {o + width - 1}]" if width else "no inputs of its own"
+        loop = f"\n    for (int k = 0; k < {size}; k++) {{\n        {body.format(o=o, **gyro)}\n    }}" if width else ""
+        loops.append(f"    /* {name}: {where}, {what} */" + (f"\n    {once}" if once else "") + loop)
         o += width
     delta = ("\n    float delta[QUAD_MEMORY_RANGES];\n\n    for (int k = 0; k < QUAD_MEMORY_RANGES; k++)"
              "   /* 0 at the first decision */\n        delta[k] = m->started ? ranges[k] - "
              "m->ranges_prev[k] : 0.0f;" if {"range_delta", "range_rate"} & set(e.obs_extras) else "")
     command = ("a;   /* action rotor: a is the command */" if e.action_kind == "rotor" else
                "HOVER_COMMAND + AUTHORITY * fminf(fmaxf(a, -1.0f), 1.0f);   /* u in [-1, 1] */")
-    reads = {"R = base": {"flow_position", "flow_climb"}, "gyro = base + 12": {"flow_velocity"},
+    reads = {"R = base": {"flow_position", "flow_climb", *sensors.BIASED},
+             "gyro = base + 12": {"flow_velocity", *sensors.BIASED},
              "flow = base + QUAD_MEMORY_PAPER_DIM": {"flow_velocity", "flow_position", "flow_climb"}}
     used = [name for name, blocks in reads.items() if blocks & set(e.obs_extras)]   # as reported
     flow = f"\n    const float *{', *'.join(used)};   /* R row-major, as reported */" if used else ""
@@ -343,6 +390,7 @@ def memory_source_text(e):
 #define DT            {c_float(e.dt):<12}/* s per decision */
 #define RATE_KEEP     {keep:<12}/* range_rate's low pass: exp(-DT / {sensors.RANGE_RATE_TIME:g} s) */
 #define POS_KEEP      {c_float(math.exp(-e.dt / sensors.HOLD_TIME)):<12}/* flow_position's leak: exp(-DT / {sensors.HOLD_TIME:g} s) */
+#define BIAS_KEEP     {c_float(math.exp(-e.dt / sensors.BIAS_TIME)):<12}/* gyro_bias's low pass: exp(-DT / {sensors.BIAS_TIME:g} s) */
 
 void quad_memory_reset(struct quad_memory *m)
 {{
@@ -354,8 +402,13 @@ void quad_memory_reset(struct quad_memory *m)
     m->pos[0] = m->pos[1] = 0.0f;           /* flow_position: at the start */
     m->z0 = m->climb = 0.0f;                /* flow_climb: no height seen yet */
     m->started = m->z0_seen = 0;
+    for (int k = 0; k < 3; k++)
+        m->bias[k] = 0.0f;                  /* gyro_bias: none known */
+    for (int i = 0; i < 9; i++)
+        m->R_prev[i] = 0.0f;
+    m->R_prev_seen = 0;                     /* and no turn seen yet */
 }}
-
+{BIAS_C if biased else ""}
 /* A rotor's command for action a, clipped as env.QuadEnv.rotor_commands does, around hover */
 static inline float around_hover(float a)
 {{

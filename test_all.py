@@ -2207,12 +2207,13 @@ def c_memory(library, e):
     class QuadMemory(ctypes.Structure):
         _fields_ = [("ranges_prev", ctypes.c_float * n), ("rate", ctypes.c_float * n),
                     ("flow_v", ctypes.c_float * 2), ("pos", ctypes.c_float * 2), ("z0", ctypes.c_float),
-                    ("climb", ctypes.c_float), ("started", ctypes.c_int), ("z0_seen", ctypes.c_int)]
+                    ("climb", ctypes.c_float), ("started", ctypes.c_int), ("z0_seen", ctypes.c_int),
+                    ("bias", ctypes.c_float * 3), ("R_prev", ctypes.c_float * 9), ("R_prev_seen", ctypes.c_int)]
     m, lib = QuadMemory(), ctypes.CDLL(library)
     lib.quad_memory_reset.argtypes, lib.quad_memory_observe.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
 
     flow = list(e.obs_extras).index("flow") if "flow" in e.obs_extras else None
-    start = 15 + n + sum({"prev_action": e.act_dim}.get(x, n) for x in e.obs_extras[:flow or 0])
+    start = 15 + n + sum(e.extra_sizes[x] for x in e.obs_extras[:flow or 0])
 
     def observe(base, prev_action):                  # base: the sensors, the flow deck's reading last
         seen = base[:15 + n] if flow is None else np.concatenate([base[:15 + n], base[start:start + 4]])
@@ -2858,6 +2859,37 @@ def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, cap
     assert export.main([str(tmp_path / "fv.npz"), "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "flow_velocity has no C version" in err[0]
+
+
+@pytest.mark.parametrize("marker", sensors.BIASED)
+def test_quad_memory_in_c_builds_the_gyro_bias_blocks_as_env_py_does_over_real_flights(tmp_path, marker):
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+    import export
+    extras = [marker if x == "unbiased_flow" else x for x in RESIDUAL_EXTRAS]   # gyro_bias: the estimate seen
+    e = sensors.make_env(action="hover", action_repeat=2, obs_extras=extras,
+                         world=quadworld.World({"noise": 3.0}))               # the gyro reads a bias
+    agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0, obs_scale=e.obs_scale())
+    agent.env_kwargs = e.kwargs()
+    agent.save(str(tmp_path / "bias.npz"))
+    files = export.write_export(agent, e, str(tmp_path / "bias.npz"), str(tmp_path / "c"))
+    reset, observe = c_memory(compile_or_fail([f for f in files if f.endswith(".c")], tmp_path / "lib.so"), e)
+    rng = np.random.default_rng(1)
+    for seed in (0, 1):
+        obs, _ = e.reset(seed=seed, options={"pos": [0.0, 0.0, 2.0], **STILL})
+        seen, sent = [obs], []
+        for _ in range(200):
+            sent.append(rng.uniform(-0.05, 0.05, 4))   # small: no hold flies it
+            obs, _, terminated, truncated, _ = e.step(sent[-1])
+            if terminated or truncated:
+                break
+            seen.append(obs)
+        reset()
+        built = [observe(seen[0], None)] + [observe(o, a) for o, a in zip(seen[1:], sent)]
+        gap = np.abs(np.array(built) - np.array(seen)).max(axis=0)                    # (S,)
+        assert gap.max() < 1e-5, f"{marker}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
+        assert len(seen) > 100
+    assert np.abs(e.sensors.bias).max() > 0.02        # a bias found, which flow_velocity leaves out
 
 
 def test_export_refuses_a_residual_policy_in_one_line(tmp_path, capsys):
