@@ -26,6 +26,7 @@ import numpy as np
 
 import env as quadenv
 import evaluate
+import residual
 import runs
 import sensors
 
@@ -125,13 +126,18 @@ def header_text(agent, e, path, int8):
                        + [f"{name} ({e.extra_sizes[name]})" for name in e.obs_extras])
     act = ("rotor commands in [0, 1]" if e.action_kind == "rotor" else
            f"u in [-1, 1] around hover: rotor = {quadenv.HOVER_COMMAND} + {e.authority} u")
+    takes = "env.QuadEnv.step"
+    if is_residual(e):   # the action is a correction: quad_hold_command makes the rotor commands
+        act = f"a correction in [-1, 1]: u = clip(u_pd + {e.scale:g} a, -1, 1), quad_hold.h"
+        takes = "residual.ResidualEnv.step"
     return f"""/* quad_policy.h: a trained quadrotor policy, exported to C by export.py.
 
 {checkpoint_text(agent, path, int8)}
 
-   quad_policy(obs, action): obs exactly as env.QuadEnv.step returns it (the scaling is done
-   inside); action exactly as env.QuadEnv.step takes it, every {e.dt:g} s: DDPG.act(obs) without
-   noise, the box mapping and its clipping included. */
+{textwrap.fill(f"quad_policy(obs, action): obs exactly as env.QuadEnv.step returns it (the scaling is "
+                f"done inside); action exactly as {takes} takes it, every {e.dt:g} s: DDPG.act(obs) "
+                "without noise, the box mapping and its clipping included. */", 96,
+                initial_indent="   ", subsequent_indent="   ")}
 #ifndef QUAD_POLICY_H
 #define QUAD_POLICY_H
 
@@ -239,11 +245,20 @@ def memory_header_text(e):
     """quad_memory.h: the state of the memory inputs and the two calls that keep it."""
     flow = e.extra_sizes["flow"] if "flow" in e.obs_extras else 0
     base = 15 + e.n_ranges + flow
+    if is_residual(e):   # the policy corrects quad_hold's PD: what goes to the rotors is quad_hold's
+        loop = ("quad_memory_reset(&m); quad_hold_reset(&h); then each decision\n"
+                "       quad_memory_observe(&m, base, prev_action, obs);  quad_policy(obs, action);\n"
+                "       quad_hold_command(&h, obs, action, rotor);\n"
+                "   send rotor to the rotors and keep it as the next prev_action.")
+        prev = "the rotor commands quad_hold_command gave at the last decision"
+    else:
+        loop = ("quad_memory_reset(&m); then each decision\n"
+                "       quad_memory_observe(&m, base, prev_action, obs);  quad_policy(obs, action);\n"
+                "   send action to the rotors and keep it as the next prev_action.")
+        prev = "what quad_policy gave at the last decision"
     return f"""/* quad_memory.h: the memory inputs of quad_policy's observation ({', '.join(e.obs_extras)}),
    built from the sensors and the last action as env.py builds them. At the start of a flight
-   quad_memory_reset(&m); then each decision
-       quad_memory_observe(&m, base, prev_action, obs);  quad_policy(obs, action);
-   send action to the rotors and keep it as the next prev_action. */
+   {loop} */
 #ifndef QUAD_MEMORY_H
 #define QUAD_MEMORY_H
 
@@ -270,7 +285,7 @@ void quad_memory_reset(struct quad_memory *m);
 
 /* base: the first {15 + e.n_ranges} entries of env.QuadEnv.step's observation, as the sensors read
    them{", then its flow block (the deck's own reading)" if flow else ""};
-   prev_action: what quad_policy gave at the last decision (a null pointer at the first: hover) */
+   prev_action: {prev} (a null pointer at the first: hover) */
 void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BASE_DIM],
                          const float prev_action[QUAD_POLICY_ACT_DIM], float obs[QUAD_POLICY_OBS_DIM]);
 
@@ -369,8 +384,9 @@ def memory_source_text(e):
     delta = ("\n    float delta[QUAD_MEMORY_RANGES];\n\n    for (int k = 0; k < QUAD_MEMORY_RANGES; k++)"
              "   /* 0 at the first decision */\n        delta[k] = m->started ? ranges[k] - "
              "m->ranges_prev[k] : 0.0f;" if {"range_delta", "range_rate"} & set(e.obs_extras) else "")
-    command = ("a;   /* action rotor: a is the command */" if e.action_kind == "rotor" else
-               "HOVER_COMMAND + AUTHORITY * fminf(fmaxf(a, -1.0f), 1.0f);   /* u in [-1, 1] */")
+    command = ("a;   /* a residual policy: prev_action is quad_hold_command's rotor command */"
+               if is_residual(e) else "a;   /* action rotor: a is the command */" if e.action_kind == "rotor"
+               else "HOVER_COMMAND + AUTHORITY * fminf(fmaxf(a, -1.0f), 1.0f);   /* u in [-1, 1] */")
     reads = {"R = base": {"flow_position", "flow_climb", *sensors.BIASED},
              "gyro = base + 12": {"flow_velocity", *sensors.BIASED},
              "flow = base + QUAD_MEMORY_PAPER_DIM": {"flow_velocity", "flow_position", "flow_climb"}}
@@ -433,6 +449,165 @@ void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BAS
 """
 
 
+def hold_header_text(e):
+    """quad_hold.h: HoldPD's memory, and the call that sends its command and the policy's correction."""
+    return f"""/* quad_hold.h: the hand-written hold that a residual policy's action corrects (residual.py's
+   HoldPD, as {e.base} flies it), and the rotor commands of the two together as
+   residual.ResidualEnv.command and env.py's action="hover" send them, exported by export.py.
+   At the start of a flight quad_hold_reset(&h); then each decision, after quad_memory_observe
+   and quad_policy (quad_memory.h),
+       quad_hold_command(&h, obs, action, rotor);
+   send rotor to the rotors and keep it as the next prev_action. */
+#ifndef QUAD_HOLD_H
+#define QUAD_HOLD_H
+
+#include "quad_policy.h"
+
+struct quad_hold {{
+    float sum[3];    /* the way (2) and the climb (1) summed over time, m s: the PID's integral */
+    float climb;     /* the climb at the last decision, m: the height's rate is the change */
+    int climb_seen;  /* 0 until the first decision: no rate yet */
+}};
+
+void quad_hold_reset(struct quad_hold *h);
+
+/* obs: what quad_policy was given; action: what it gave, a correction in [-1, 1] per rotor;
+   rotor: the commands in [0, 1] to send. Call it once per decision: the PD's rates and sums
+   count the calls as decisions. */
+void quad_hold_command(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM],
+                       const float action[QUAD_POLICY_ACT_DIM], float rotor[QUAD_POLICY_ACT_DIM]);
+
+#endif
+"""
+
+
+def c_defines(prefix, gains):
+    """#define PREFIX_NAME value lines of a dict of gains, in its order."""
+    return "\n".join(f"#define {prefix}{k.upper():<12}{c_float(v)}" for k, v in gains.items())
+
+
+def blind_text(pd):
+    """HoldPD's lines for a blind flow deck: with blind_at, the stale velocity and way left out."""
+    if pd.blind_at is None:
+        return "    /* pd-hold-walls: the deck's last velocity and way, blind or not */\n"
+    return ("    if (obs[BLIND_AT] == 0.0f) {   /* the deck sees nothing now: its velocity and way are stale */\n"
+            "        v[0] = v[1] = 0.0f;\n"
+            "        e[0] = e[1] = 0.0f;\n"
+            "    }\n")
+
+
+def hold_source_text(e):
+    """quad_hold.c: HoldPD, its inner loop, and the correction added, with their constants."""
+    pd = e.pd                               # the HoldPD the environment flies: its dt and blind flag
+    if not pd.walls:
+        runs.fail("its HoldPD flies without walls, which quad_hold.c does not write")
+    hold_at = e.obs_dim - sum(e.extra_sizes[name] for name in residual.HOLD_INPUTS)
+    blind = (f"#define BLIND_AT      {pd.blind_at:<12}/* the flow deck's valid flag (residual.flow_valid_at) */\n"
+             if pd.blind_at is not None else "")
+    inner = {k: evaluate.PD[k] for k in ("att_p", "att_d", "yaw_d")}
+    return f"""/* quad_hold.c: residual.py's HoldPD ({e.base}) with evaluate.py's pd_inner_loop, and the
+   policy's correction added as residual.ResidualEnv.command adds it; exported by export.py with
+   quad_policy.c, see quad_hold.h. Plain C99: no allocation, nothing but <math.h>. */
+#include <math.h>
+
+#include "quad_hold.h"
+
+#define HOVER_COMMAND {c_float(quadenv.HOVER_COMMAND):<12}/* the rotor command that balances gravity (V.B) */
+#define AUTHORITY     {c_float(e.authority):<12}/* action="hover": rotor = HOVER_COMMAND + AUTHORITY u */
+#define SCALE         {c_float(e.scale):<12}/* residual: u = u_pd + SCALE a, a the policy's action */
+#define DT            {c_float(pd.dt):<12}/* s per decision */
+#define GRAVITY       {c_float(residual.GRAVITY):<12}/* m/s^2: an acceleration over GRAVITY is a tilt */
+#define UPRIGHT_FLOOR {c_float(residual.UPRIGHT_FLOOR):<12}/* R22 below which the tilt boost 1 / R22 stops */
+#define HOLD_AT       {hold_at:<12}/* v (2) m/s, way (2) m, climb (1) m: the observation's last five */
+#define RAYS_AT       {15:<12}/* the rays +x, -x, +y, -y, up, down, m, body frame (either layout) */
+{blind}
+/* HoldPD's gains (residual.py: HOLD_PD): P, D, I on the way, Z_ on the climb, MAX_TILT rad,
+   WALL_GAIN m/s^2 per m nearer than WALL_REACH m */
+{c_defines("HOLD_", residual.HOLD_PD)}
+
+/* its inner loop's (evaluate.py: PD): attitude P and D, yaw-rate damping */
+{c_defines("PD_", inner)}
+
+void quad_hold_reset(struct quad_hold *h)
+{{
+    for (int k = 0; k < 3; k++)
+        h->sum[k] = 0.0f;                   /* nothing summed yet */
+    h->climb = 0.0f;
+    h->climb_seen = 0;                      /* and no climb seen */
+}}
+
+/* x limited to [lo, hi], as np.clip */
+static inline float clampf(float x, float lo, float hi)
+{{
+    return fminf(fmaxf(x, lo), hi);
+}}
+
+/* m/s^2 away from something r m away (HoldPD.push, walls on) */
+static inline float push(float r)
+{{
+    return HOLD_WALL_GAIN * fmaxf(0.0f, HOLD_WALL_REACH - r);
+}}
+
+/* evaluate.pd_inner_loop: the attitude PD to (roll_ref, pitch_ref) rad and yaw-rate damping from
+   R and the gyro, mixed about the collective T into rotor commands cmd (4,); rotors 1..4 sit
+   at +x+y, -x+y, -x-y, +x-y */
+static void inner_loop(const float obs[QUAD_POLICY_OBS_DIM], float roll_ref, float pitch_ref, float T,
+                       float cmd[4])
+{{
+    const float *R = obs, *omega = obs + 12;          /* R row-major, the gyro */
+    float roll = atan2f(R[7], R[8]);                   /* env.euler_zyx: atan2(R21, R22) */
+    float pitch = asinf(clampf(-R[6], -1.0f, 1.0f));   /* -asin(R20) */
+    float tau_r = PD_ATT_P * (roll_ref - roll) - PD_ATT_D * omega[0];
+    float tau_p = PD_ATT_P * (pitch_ref - pitch) - PD_ATT_D * omega[1];
+    float tau_y = -PD_YAW_D * omega[2];
+
+    /* the mixer: roll torque ~ sum y_i f_i, pitch torque ~ -sum x_i f_i, yaw: rotors 1, 3 + */
+    cmd[0] = T + tau_r - tau_p + tau_y;
+    cmd[1] = T + tau_r + tau_p - tau_y;
+    cmd[2] = T - tau_r + tau_p + tau_y;
+    cmd[3] = T - tau_r - tau_p - tau_y;
+}}
+
+/* HoldPD: a PID on the flow deck's way and climb since the start, its velocity the damping and
+   the climb's change the height's, pushed off whatever the rays see near; the tilt it asks for
+   capped at HOLD_MAX_TILT -> rotor commands cmd (4,) */
+static void hold_pd(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM], float cmd[4])
+{{
+    const float *r = obs + RAYS_AT;
+    float v[2] = {{obs[HOLD_AT], obs[HOLD_AT + 1]}};                        /* m/s */
+    float e[3] = {{obs[HOLD_AT + 2], obs[HOLD_AT + 3], obs[HOLD_AT + 4]}};   /* way (2), climb, m */
+
+{blind_text(pd)}    float vz = h->climb_seen ? (e[2] - h->climb) / DT : 0.0f;
+    h->climb = e[2];
+    h->climb_seen = 1;
+    for (int k = 0; k < 3; k++)
+        h->sum[k] = h->sum[k] + DT * e[k];
+    float ax = -HOLD_P * e[0] - HOLD_D * v[0] - HOLD_I * h->sum[0] + push(r[1]) - push(r[0]);
+    float ay = -HOLD_P * e[1] - HOLD_D * v[1] - HOLD_I * h->sum[1] + push(r[3]) - push(r[2]);
+    float az = -HOLD_Z_P * e[2] - HOLD_Z_D * vz - HOLD_Z_I * h->sum[2] + push(r[5]) - push(r[4]);
+    float pitch_ref = clampf(ax / GRAVITY, -HOLD_MAX_TILT, HOLD_MAX_TILT);    /* +pitch tilts thrust to +x */
+    float roll_ref = clampf(-ay / GRAVITY, -HOLD_MAX_TILT, HOLD_MAX_TILT);    /* +roll tilts thrust to -y */
+    float T = HOVER_COMMAND * (1.0f + az / GRAVITY) / fmaxf(obs[8], UPRIGHT_FLOOR);   /* more when tilted */
+
+    inner_loop(obs, roll_ref, pitch_ref, T, cmd);
+}}
+
+void quad_hold_command(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM],
+                       const float action[QUAD_POLICY_ACT_DIM], float rotor[QUAD_POLICY_ACT_DIM])
+{{
+    float cmd[4];
+
+    hold_pd(h, obs, cmd);
+    for (int k = 0; k < QUAD_POLICY_ACT_DIM; k++) {{
+        /* ResidualEnv.command: u = clip(u_pd + SCALE a, -1, 1), both around hover */
+        float u = clampf((cmd[k] - HOVER_COMMAND) / AUTHORITY + SCALE * action[k], -1.0f, 1.0f);
+
+        rotor[k] = HOVER_COMMAND + AUTHORITY * u;     /* env.QuadEnv.rotor_commands: u within [-1, 1] */
+    }}
+}}
+"""
+
+
 BENCH_C = """/* quad_policy_bench.c: n calls of quad_policy in a loop, for export.py --measure only. */
 #include "quad_policy.h"
 
@@ -455,12 +630,15 @@ double quad_policy_bench(const float obs[QUAD_POLICY_OBS_DIM], int n)
 
 
 # ---- exporting, compiling, calling
+def is_residual(e):
+    """Whether environment e is flown by residual.py's HoldPD, the policy's action its correction."""
+    return isinstance(e, residual.ResidualEnv)
+
+
 def load_agent(path):
     """(agent, its environment) of a checkpoint; one clear line if it is not one."""
     agent = runs.load_agent(path)
     e = sensors.make_env(**agent.env_kwargs)
-    if agent.env_kwargs.get("residual"):
-        runs.fail(f"{path}: its action corrects residual.py's HoldPD, which has no C version here")
     missing = [name for name in e.obs_extras if name not in MEMORY_BLOCKS]
     if missing:
         runs.fail(f"{path}: its memory input {missing[0]} has no C version here (export.py: MEMORY_BLOCKS)")
@@ -469,11 +647,14 @@ def load_agent(path):
 
 def write_export(agent, e, path, out, int8=False):
     """The C files of the checkpoint at path (agent, its environment e) into folder out:
-    quad_policy.h, .c, and quad_memory.h, .c for a policy with memory. Returns their paths."""
+    quad_policy.h, .c, quad_memory.h, .c for a policy with memory, and quad_hold.h, .c for a
+    residual policy. Returns their paths."""
     files = {"quad_policy.h": header_text(agent, e, path, int8),
              "quad_policy.c": source_text(agent, path, int8)}
     if e.obs_extras:
         files.update({"quad_memory.h": memory_header_text(e), "quad_memory.c": memory_source_text(e)})
+    if is_residual(e):      # the policy's action corrects HoldPD: the PD goes to C too
+        files.update({"quad_hold.h": hold_header_text(e), "quad_hold.c": hold_source_text(e)})
     try:
         os.makedirs(out, exist_ok=True)
         for name, text in files.items():

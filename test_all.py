@@ -2116,7 +2116,7 @@ def test_the_core_files_import_none_of_the_extras():
 # =================================================================================
 # On a microcontroller: the policy in C (export.py), checked flight for flight
 # =================================================================================
-C_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-shared", "-fPIC"]   # warnings fail
+C_FLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-shared", "-fPIC"]   # warnings fail
 
 
 def compile_or_fail(sources, library):
@@ -2618,8 +2618,8 @@ def test_pd_hold_flies_back_to_its_start_by_the_flow_deck_alone(name):
 RESIDUAL_EXTRAS = ["prev_action", "range_delta", "range_rate", "flow", "unbiased_flow", *residual.HOLD_INPUTS]
 
 
-def residual_env(scale=0.5, **kw):
-    return sensors.make_env(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS, residual=scale, **kw)
+def residual_env(scale=0.5, obs_extras=RESIDUAL_EXTRAS, **kw):
+    return sensors.make_env(action="hover", action_repeat=2, obs_extras=obs_extras, residual=scale, **kw)
 
 
 def test_a_residual_of_zero_flies_as_hold_pd_does_and_a_residual_adds_scale_times_a_to_u():
@@ -2861,47 +2861,99 @@ def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, cap
     assert len(err) == 1 and "flow_velocity has no C version" in err[0]
 
 
+def c_hold(library):
+    """(reset(), command(obs, action) -> rotor commands (4,)): the library's quad_hold functions on
+    one struct quad_hold, laid out as quad_hold.h declares it."""
+    import ctypes
+
+    class QuadHold(ctypes.Structure):
+        _fields_ = [("sum", ctypes.c_float * 3), ("climb", ctypes.c_float), ("climb_seen", ctypes.c_int)]
+    h, lib = QuadHold(), ctypes.CDLL(library)
+    lib.quad_hold_reset.argtypes, lib.quad_hold_command.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
+
+    def command(obs, action):
+        obs32, a32, rotor32 = np.array(obs, np.float32), np.array(action, np.float32), np.zeros(4, np.float32)
+        lib.quad_hold_command(ctypes.addressof(h), obs32.ctypes.data, a32.ctypes.data, rotor32.ctypes.data)
+        return rotor32
+    return (lambda: lib.quad_hold_reset(ctypes.addressof(h))), command
+
+
+def residual_export(e, folder):
+    """A residual policy of environment e (an untrained actor), saved, exported by export.py's
+    command line into folder/c and compiled: the library's path."""
+    import export
+    agent = DDPG(e.obs_dim, e.act_dim, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0,
+                 obs_scale=e.obs_scale())
+    agent.env_kwargs = e.kwargs()
+    agent.save(str(folder / "res.npz"))
+    assert export.main([str(folder / "res.npz"), "--out", str(folder / "c")]) == 0
+    sources = sorted(str(p) for p in (folder / "c").glob("*.c"))
+    assert [os.path.basename(p) for p in sources] == ["quad_hold.c", "quad_memory.c", "quad_policy.c"]
+    return compile_or_fail(sources, folder / "lib.so")
+
+
+# a Table III start; one near the +x wall just under the flow deck's 4 m, rising out of its reach
+RESIDUAL_STARTS = ((0, {"init": "test"}), (1, {"pos": [3.5, -1.0, 3.8], "vel": [0.0, 0.0, 1.0], "angvel": [0, 0, 0]}))
+
+
+def residual_flights(e, rng, decisions=200):
+    """Flights of residual environment e from RESIDUAL_STARTS, a random correction in [-1, 1]^4 each
+    decision: [(observations (T or T + 1, S), corrections (T, 4), rotor commands sent (T, 4))],
+    observation t the one correction t answers (one more at the end unless it crashed)."""
+    flights = []
+    for seed, start in RESIDUAL_STARTS:
+        obs, _ = e.reset(seed=seed, options=start)
+        seen, sent, rotors = [obs], [], []
+        for _ in range(decisions):
+            sent.append(rng.uniform(-1.0, 1.0, 4))
+            obs, _, terminated, truncated, _ = e.step(sent[-1])
+            rotors.append(e.data.ctrl.copy())     # no latency: what went to the rotors this decision
+            if terminated or truncated:
+                break
+            seen.append(obs)
+        flights.append((np.array(seen), np.array(sent), np.array(rotors)))
+    return flights
+
+
 @pytest.mark.parametrize("marker", sensors.BIASED)
 def test_quad_memory_in_c_builds_the_gyro_bias_blocks_as_env_py_does_over_real_flights(tmp_path, marker):
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    import export
     extras = [marker if x == "unbiased_flow" else x for x in RESIDUAL_EXTRAS]   # gyro_bias: the estimate seen
-    e = sensors.make_env(action="hover", action_repeat=2, obs_extras=extras,
-                         world=quadworld.World({"noise": 3.0}))               # the gyro reads a bias
-    agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0, obs_scale=e.obs_scale())
-    agent.env_kwargs = e.kwargs()
-    agent.save(str(tmp_path / "bias.npz"))
-    files = export.write_export(agent, e, str(tmp_path / "bias.npz"), str(tmp_path / "c"))
-    reset, observe = c_memory(compile_or_fail([f for f in files if f.endswith(".c")], tmp_path / "lib.so"), e)
-    rng = np.random.default_rng(1)
-    for seed in (0, 1):
-        obs, _ = e.reset(seed=seed, options={"pos": [0.0, 0.0, 2.0], **STILL})
-        seen, sent = [obs], []
-        for _ in range(200):
-            sent.append(rng.uniform(-0.05, 0.05, 4))   # small: no hold flies it
-            obs, _, terminated, truncated, _ = e.step(sent[-1])
-            if terminated or truncated:
-                break
-            seen.append(obs)
-        reset()
-        built = [observe(seen[0], None)] + [observe(o, a) for o, a in zip(seen[1:], sent)]
-        gap = np.abs(np.array(built) - np.array(seen)).max(axis=0)                    # (S,)
+    e = residual_env(0.5, obs_extras=extras, world=quadworld.World({"noise": 3.0}))   # the gyro reads a bias
+    reset, observe = c_memory(residual_export(e, tmp_path), e)
+    for seen, _, rotors in residual_flights(e, np.random.default_rng(1)):
+        reset()                                   # a residual policy's prev_action: the rotor commands sent
+        built = [observe(seen[0], None)] + [observe(o, r) for o, r in zip(seen[1:], rotors)]
+        gap = np.abs(np.array(built) - seen).max(axis=0)                               # (S,)
         assert gap.max() < 1e-5, f"{marker}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
         assert len(seen) > 100
     assert np.abs(e.sensors.bias).max() > 0.02        # a bias found, which flow_velocity leaves out
 
 
-def test_export_refuses_a_residual_policy_in_one_line(tmp_path, capsys):
-    import export
-    e = residual_env(0.5)
-    agent = DDPG(e.obs_dim, e.act_dim, hidden=[4])
-    agent.env_kwargs = e.kwargs()
-    agent.save(str(tmp_path / "res.npz"))
-    assert export.main([str(tmp_path / "res.npz"), "--out", str(tmp_path / "c")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "HoldPD, which has no C version" in err[0]
-    assert not (tmp_path / "c").exists()
+@pytest.mark.parametrize("base", residual.BASES)
+def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_flights(tmp_path, base):
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+    e = residual_env(0.5, residual_pd=base)          # no world: no latency, no motor lag
+    library = residual_export(e, tmp_path)
+    (reset, command), (reset_chain, chain) = c_hold(library), c_hold(library)
+    reset_memory, observe = c_memory(library, e)
+    gaps, chained, blind, clipped, at = [], [], 0, 0, residual.flow_valid_at(e)
+    for seen, sent, rotors in residual_flights(e, np.random.default_rng(2)):
+        reset(), reset_chain(), reset_memory()
+        prev = None
+        for obs, a, rotor in zip(seen, sent, rotors):
+            gaps.append(np.abs(command(obs, a) - rotor).max())     # on env.py's observation, as float
+            prev = chain(observe(obs, prev), a)                    # the whole controller in C: memory, hold
+            chained.append(np.abs(prev - rotor).max())
+        blind += int(np.sum(seen[:, at] == 0.0))                   # pd-hold-sighted's own branch
+        clipped += int(np.sum(np.isclose(np.abs(rotors - quadenv.HOVER_COMMAND), e.authority, rtol=0, atol=1e-12)))
+    assert len(gaps) >= 300 and blind > 0 and clipped > 0, (len(gaps), blind, clipped)
+    # float32 against float64: the PD's climb rate is a difference over one decision, which
+    # magnifies the rounding of its inputs; both stay well under the bound
+    assert max(gaps) < 1e-5, f"{base}: quad_hold_command is {max(gaps):.2g} away from ResidualEnv's rotors"
+    assert max(chained) < 1e-5, f"{base}: memory and hold in C are {max(chained):.2g} away from ResidualEnv's"
 
 
 def test_velocity_weight_scales_the_improved_rewards_velocity_penalty_only():
