@@ -4,9 +4,12 @@ Writes DIR/quad_policy.h and DIR/quad_policy.c, plain C99 needing only <math.h>:
 mu(s) of eq. (4) with its weights as static const arrays, the observation scaling before it
 and the action box after it, so that quad_policy(obs, action) equals DDPG.act(obs) without
 noise. A policy with memory (obs_extras) also gets DIR/quad_memory.h and quad_memory.c, which
-build those inputs from the sensors and the last action as env.py does. --int8 stores each
-weight matrix as 8-bit integers with one float scale. python export.py --measure FILE writes
-the sizes, speed and flights of the shipped policies (results/export.json).
+build those inputs from the sensors and the last action as env.py does. A residual policy
+(train.py --residual) also gets DIR/quad_hold.h and quad_hold.c: residual.py's HoldPD, which
+its action corrects, and the rotor commands of the two as ResidualEnv sends them; each decision
+quad_memory_observe, quad_policy, then quad_hold_command is the whole controller. --int8 stores
+each weight matrix as 8-bit integers with one float scale. python export.py --measure FILE
+writes the sizes, speed and flights of the shipped policies (results/export.json).
 """
 import argparse
 import ctypes
