@@ -81,8 +81,8 @@ CONTROLLERS = (*evaluate.CONTROLLERS, *HOLDS)
 TEXT = {**figures.CONTROLLER_TEXT, "pd-hold": "the PD holding its start by the flow deck",
         "pd-hold-bias": "pd-hold, its flow velocity without the gyro's bias",
         "pd-hold-truth": "pd-hold on the true state (no sensor)",
-        "pd-hold-walls": "pd-hold-bias, pushed off what its rangefinders see",
-        "pd-hold-sighted": "pd-hold-walls, on its flow deck only while it sees"}
+        "pd-hold-walls": "pd-hold-bias, pushed off what its rays see",
+        "pd-hold-sighted": "pd-hold-walls, its deck only while it sees"}
 COLORS = {"improved": "tab:blue", "robust": "tab:purple", "yours": "tab:red", "pd-hold": "tab:cyan",
           "pd-hold-bias": "tab:gray", "pd-hold-truth": "black",
           "pd-hold-walls": "tab:brown", "pd-hold-sighted": "tab:pink", **figures.COLORS}
