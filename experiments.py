@@ -113,6 +113,10 @@ EXPERIMENTS = {
                                "keep the PD's flight where the PD is right?"),
     "robust-residual-0.15": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.15"], (0,),   # a probe
                              "robust-residual with corrections of up to 0.15 of u, not 0.5"),
+    "robust-residual-sighted": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5",
+                                 "--residual-pd", "pd-hold-sighted"], (0, 1, 2),
+                                "robust-residual correcting pd-hold-sighted, the PD that acts on its flow deck "
+                                "only while the deck sees"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),
