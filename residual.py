@@ -1,8 +1,9 @@
 """A learned correction on a hand-written controller (past the paper; residual reinforcement
 learning, as Johannink et al. 2019 and Silver et al. 2018 pose it). HoldPD is stress.py's
-pd-hold-walls: the PD's inner loop steered back to its start by the flow deck alone (a PID on
-the way and the climb since the start, the flow velocity its damping) and pushed off whatever
-the rangefinders see near. ResidualEnv flies a QuadEnv with it: the agent's action
+pd-hold family: the PD's inner loop steered back to its start by the flow deck alone (a PID on
+the way and the climb since the start, the flow velocity its damping), pushed off whatever the
+rangefinders see near (pd-hold-walls), and acting on the deck only while it sees
+(pd-hold-sighted). ResidualEnv flies a QuadEnv with one of these: the agent's action
 a in [-1, 1]^4 adds `scale * a` to HoldPD's command, both around hover (action="hover"'s u),
 
     u = clip(u_pd(s) + scale * a, -1, 1),        rotor = 0.34 + authority * u,
@@ -98,10 +99,10 @@ def base_pd(name, env):
 
 
 class ResidualEnv:
-    """env (a QuadEnv of action="hover" whose observation ends with HOLD_INPUTS) flown by
-    the HoldPD of stress.py's column `base`, the agent's action a correction of up to `scale` on each rotor's u;
-    the reward adds the term "residual", -weight |a|^2 per decision.
-    Everything but the action, its space, reset, step and the saved state is env's."""
+    """env (a QuadEnv of action="hover" whose observation ends with HOLD_INPUTS) flown by the
+    HoldPD of stress.py's column `base`, the agent's action a correction of up to `scale` on each
+    rotor's u; the reward adds the term "residual", -weight |a|^2 per decision. Everything but
+    the action, its space, reset, step and the saved state is env's."""
 
     def __init__(self, env, scale, weight=0.0, base="pd-hold-walls"):
         if problem(env.action_kind, env.obs_extras):
