@@ -117,6 +117,10 @@ EXPERIMENTS = {
                                  "--residual-pd", "pd-hold-sighted"], (0, 1, 2),
                                 "robust-residual correcting pd-hold-sighted, the PD that acts on its flow deck "
                                 "only while the deck sees"),
+    "robust-residual-sighted-0.15": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.15",
+                                      "--residual-pd", "pd-hold-sighted"], (0, 1, 2),
+                                     "robust-residual-sighted with corrections of up to 0.15 of u, not 0.5: does a "
+                                     "smaller correction keep the PD's all at once?"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),

@@ -114,7 +114,7 @@ def checkpoint_text(agent, path, int8):
     kind = (f"{n['int8_bytes']:,} bytes as int8 (one float scale per matrix, float biases)"
             if int8 else f"{n['float_bytes']:,} bytes as float32")
     return (f"   checkpoint:   {shown} (sha256 {digest}...)\n"
-            + textwrap.fill(f"env.QuadEnv({kwargs})", 96, initial_indent="   environment:  ",
+            + textwrap.fill(f"sensors.make_env({kwargs})", 96, initial_indent="   environment:  ",
                             subsequent_indent=" " * 17) + "\n"
             f"   actor:        {' -> '.join(map(str, agent.actor.sizes))}, tanh hidden units, "
             f"{agent.actor.out} output (Fig. 4)\n"

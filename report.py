@@ -35,6 +35,7 @@ ROBUST = ("the robust preset: the real room (a world that varies, pillars, other
           "holding the start, the rotors' whole range")
 CHANGES = {**DEPARTURES, "batch-256": "a minibatch of 256, not 128",
            "layout-b": "layout B (Fig. 3b): 10 rangefinders, not 14", "robust": ROBUST}
+SHIPPED_ROBUST = "robust-residual-sighted-0.15"   # the experiment a seed of which is pretrained/robust.npz
 REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "improved": "the improved preset: the paper's room",
     "robust": ROBUST,
@@ -52,6 +53,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-residual-weight": "robust-residual, -0.2 \\|a\\|^2 on the correction in its reward",
     "robust-residual-0.15": "robust-residual, corrections of up to 0.15 of u",
     "robust-residual-sighted": "robust-residual correcting pd-hold-sighted (its deck's readings only while it sees)",
+    "robust-residual-sighted-0.15": "robust-residual-sighted, corrections of up to 0.15 of u (the shipped robust.npz: seed 0)",
     "robust-mostly-together": "the robust preset, 8 in 10 of its episodes mild or severe together, not half",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
@@ -601,17 +603,20 @@ def results_page(results, folder):
             "what it touched, when, and how far it went from its start.\n\n"
             "<!-- report: stress -->\n" + stress_markdown(results["stress"]) + "\n\n"
             "![stress test](pretrained/stress.png)")
-    if any("stress" in s["best"] for s in results.get("robust", {}).get("seeds", [])):
+    if any("stress" in s["best"] for s in results.get(SHIPPED_ROBUST, {}).get("seeds", [])):
         sections.append(
             "## The real room\n\nThe robust preset trains in `world.py`'s real room (wind, gusts, mass, "
             "thrust, motor lag, sensor noise, latency, pillars and rooms of other sizes, drawn anew each "
             "episode, in half the episodes all mild or all severe together) with the flow deck among its "
             "inputs (`sensors.py: flow_reading`, and the velocity, way and climb it gives) and a reward for "
-            "holding its start (`world.py: hold_penalty`). `python experiments.py "
-            "robust` flies each seed's kept policy from the 10 Table III starts and in every world of "
-            f"`stress.py` ({stress.STRESS_FLIGHTS} starts each); its bar, `stress.py: REAL_ROOM_BAR` and "
-            "the nominal bar, row by row:\n\n<!-- report: real-room bar -->\n"
-            + real_room_bar_table(results["robust"]) + "\n\n"
+            "holding its start (`world.py: hold_penalty`). The shipped `pretrained/robust.npz` is a seed of "
+            f"`python experiments.py {SHIPPED_ROBUST}`: the robust preset whose action corrects, by up to "
+            "0.15 of u on each rotor, `pd-hold-sighted`, the flow deck's hand-written hold "
+            "(`residual.py`). Each experiment flies each seed's kept policy from the 10 Table III starts "
+            f"and in every world of `stress.py` ({stress.STRESS_FLIGHTS} starts each); the bar, "
+            "`stress.py: REAL_ROOM_BAR` and the nominal bar, row by row for the shipped policy's "
+            "experiment:\n\n<!-- report: real-room bar -->\n"
+            + real_room_bar_table(results[SHIPPED_ROBUST]) + "\n\n"
             "What the real room costs on a calm day against the improved preset, and what the flow deck, "
             "the pillars in training and Table I's minibatch buy, where their experiments have run "
             "(`python experiments.py NAME` for each row). A count per seed of "

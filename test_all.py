@@ -2147,9 +2147,10 @@ def c_exports(tmp_path_factory):
     return exports
 
 
-def fly_table_iii(e, controller, i):
+def fly_table_iii(e, controller, i, rotors=None):
     """Table III test flight i (seed evaluate.TEST_SEEDS + i), flown as evaluate.run_episode
-    flies it: observations (T, S), actions (T, A), survived."""
+    flies it: observations (T, S), actions (T, A), survived; each decision's rotor commands
+    appended to the list rotors if given."""
     obs, _ = e.reset(seed=evaluate.TEST_SEEDS + i, options={"init": "test"})
     seen, sent, terminated, truncated = [], [], False, False
     while not (terminated or truncated):
@@ -2157,6 +2158,8 @@ def fly_table_iii(e, controller, i):
         seen.append(obs)
         sent.append(a)
         obs, _, terminated, truncated, _ = e.step(a)
+        if rotors is not None:
+            rotors.append(e.data.ctrl.copy())
     return np.array(seen), np.array(sent), not terminated
 
 
@@ -2175,15 +2178,15 @@ C_FLIGHTS = 3   # Table III starts flown here; export.py --measure flies all 10 
 def c_flights(c_exports):
     """The first C_FLIGHTS Table III test flights of each shipped policy, flown once, by its C
     export through ctypes, with DDPG.act asked at every decision: {name: [(obs, actions, act's
-    actions, survived)]}."""
+    actions, survived, rotor commands)]}."""
     import export
     flights = {}
     for name, (agent, e, built) in c_exports.items():
         c, flights[name] = export.c_policy(built["float"][1], agent.obs_dim, agent.act_dim), []
         for i in range(C_FLIGHTS):
-            asked = []
-            obs, actions, survived = fly_table_iii(e, c_in_control(c, agent, asked), i)
-            flights[name].append((obs, actions, np.array(asked), survived))
+            asked, rotors = [], []
+            obs, actions, survived = fly_table_iii(e, c_in_control(c, agent, asked), i, rotors)
+            flights[name].append((obs, actions, np.array(asked), survived, np.array(rotors)))
     return flights
 
 
@@ -2252,8 +2255,8 @@ def test_quad_policy_header_declares_only_the_sizes_and_the_function_and_names_i
 
 def test_quad_policy_in_c_equals_ddpg_act_on_observations_of_real_flights(c_flights):
     for name, flights in c_flights.items():
-        actions = np.concatenate([a for _, a, _, _ in flights])              # the C's (T, A)
-        asked = np.concatenate([act for _, _, act, _ in flights])            # DDPG.act's (T, A)
+        actions = np.concatenate([a for _, a, _, _, _ in flights])           # the C's (T, A)
+        asked = np.concatenate([act for _, _, act, _, _ in flights])         # DDPG.act's (T, A)
         assert len(actions) >= 1000
         gap = np.abs(actions - asked).max()
         assert gap < 1e-5, f"{name}: the C policy is {gap:.2g} away from DDPG.act"
@@ -2262,7 +2265,7 @@ def test_quad_policy_in_c_equals_ddpg_act_on_observations_of_real_flights(c_flig
 def test_quad_policy_in_c_flies_the_table_III_starts_as_numpy_does(c_flights):
     # numpy's own flights of all 10 starts, and the C's, are export.py --measure's: results/export.json
     for name, flights in c_flights.items():
-        crashed = [evaluate.TEST_SEEDS + i for i, (_, _, _, ok) in enumerate(flights) if not ok]
+        crashed = [evaluate.TEST_SEEDS + i for i, (_, _, _, ok, _) in enumerate(flights) if not ok]
         numbers = measured(name)["table_iii_flights"]
         assert numbers["numpy_act"]["survived"] == numbers["c_float"]["survived"] == 10, name
         for flown in ("numpy_act", "c_float"):    # these starts end here as they did there
@@ -2277,7 +2280,7 @@ def test_quad_policy_int8_is_its_dequantised_actor_and_flies(c_exports, c_flight
     for name, (agent, e, built) in c_exports.items():
         assert agent.actor.out == "tanh"
         c8 = export.c_policy(built["int8"][1], agent.obs_dim, agent.act_dim)
-        obs = np.concatenate([o for o, _, _, _ in c_flights[name]])[::10]       # (T / 10, S)
+        obs = np.concatenate([o for o, _, _, _, _ in c_flights[name]])[::10]    # (T / 10, S)
         h = obs / agent.obs_scale
         for l in range(1, len(agent.actor.sizes)):                  # the actor on scale q, in numpy
             q, scale = export.quantise(agent.actor.params[f"W{l}"].astype(np.float32))
@@ -2323,9 +2326,10 @@ def test_quad_policy_memory_in_c_builds_the_observation_as_env_py_does_over_real
         every = ("prev_action", "range_delta", "range_rate")              # robust has all three
         assert e.obs_extras[:3] == (every[:2] if name == "improved" else every)
         reset, observe = c_memory(built["float"][1], e)
-        for obs, actions, _, _ in c_flights[name]:                  # env.py's observations, in order
+        for obs, actions, _, _, rotors in c_flights[name]:          # env.py's observations, in order
+            sent = rotors if agent.env_kwargs.get("residual") else actions   # a residual's: quad_hold's
             reset()
-            built_obs = [observe(obs[0], None)] + [observe(o, a) for o, a in zip(obs[1:], actions[:-1])]
+            built_obs = [observe(obs[0], None)] + [observe(o, a) for o, a in zip(obs[1:], sent[:-1])]
             gap = np.abs(np.array(built_obs) - obs).max(axis=0)                    # (S,)
             assert gap.max() < 1e-5, f"{name}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
 
