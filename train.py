@@ -23,7 +23,7 @@ if __name__ == "__main__":
     runs.import_mujoco_or_exit("train.py")      # a bad MUJOCO_GL: one line, before any work
 import env as quadenv
 import evaluate
-import residual               # the residual preset's hand-written controller
+import residual               # --residual's hand-written controller
 import sensors                # the robust preset's extra inputs
 import world as quadworld     # the robust preset's world that varies
 
@@ -105,8 +105,8 @@ SETTINGS = {
 }
 RUN_CONTROL = ("episodes", "max_minutes", "decisions", "checkpoint_every", "report_every", "stop_after")
 CHOICES = {"reward": quadenv.REWARDS, "layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
-           "world": tuple(quadworld.WORLDS), "residual_pd": residual.BASES, "actor_out": ("clip", "tanh", "sigmoid"),
-           "dtype": ("float32", "float64")}
+           "world": tuple(quadworld.WORLDS), "residual_pd": residual.BASES,
+           "actor_out": ("clip", "tanh", "sigmoid"), "dtype": ("float32", "float64")}
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
 IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
 # robust flight in a real room: the improved preset in a world that varies (world.py)
