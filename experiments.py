@@ -121,6 +121,11 @@ EXPERIMENTS = {
                                       "--residual-pd", "pd-hold-sighted"], (0, 1, 2),
                                      "robust-residual-sighted with corrections of up to 0.15 of u, not 0.5: does a "
                                      "smaller correction keep the PD's all at once?"),
+    "robust-residual-sighted-0.15-empty-rooms": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual",
+                                                  "0.15", "--residual-pd", "pd-hold-sighted", "--world",
+                                                  "real-room-together-no-pillars"], (0, 1),
+                                                 "robust-residual-sighted-0.15 without pillars in training: what "
+                                                 "do the pillars in training buy the shipped policy's setup?"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),
                      "does the robust preset need its flow deck? (no flow, velocity, way or climb; its reward "
                      "still holds the start)"),

@@ -54,6 +54,7 @@ REAL_ROOM = {   # experiment: what it trained with (the real-room tables)
     "robust-residual-0.15": "robust-residual, corrections of up to 0.15 of u",
     "robust-residual-sighted": "robust-residual correcting pd-hold-sighted (its deck's readings only while it sees)",
     "robust-residual-sighted-0.15": "robust-residual-sighted, corrections of up to 0.15 of u (the shipped robust.npz: seed 0)",
+    "robust-residual-sighted-0.15-empty-rooms": "robust-residual-sighted-0.15 without pillars in training",
     "robust-mostly-together": "the robust preset, 8 in 10 of its episodes mild or severe together, not half",
     "robust-empty-rooms-full-range": "the robust preset without pillars in training",
     "robust-authority-0.25": "the robust preset with a quarter of the rotors' range around hover (authority 0.25, "
