@@ -63,6 +63,17 @@ GYRO_BIAS = "prev_action,range_delta,range_rate,flow,gyro_bias,flow_velocity,flo
 UNBIASED_FLOW = GYRO_BIAS.replace("gyro_bias", "unbiased_flow")    # the same, the estimate not an input
 ORACLE = "prev_action,range_delta,range_rate,flow,oracle_hold"    # the true velocity, way and climb instead
 CLIMB_SUM = "prev_action,range_delta,range_rate,flow,flow_velocity,flow_position,flow_climb,climb_sum"
+
+
+def residual_flags(scale, **changes):
+    """train.py flags: the robust preset with the unbiased flow velocity, its action a correction of
+    up to `scale` on a hand-written PD (train.py --residual), and these settings after them."""
+    flags = ["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", str(scale)]
+    for name, value in changes.items():
+        flags += ["--" + name.replace("_", "-"), value]
+    return flags
+
+
 # name: (train.py flags, seeds, what it asks). The baselines train nothing. Each ablation is
 # the improved preset (with its earlier stop rule) with one thing put back as the paper had it;
 # "last instead of best" needs no run of its own: every run's last checkpoint is evaluated
@@ -100,30 +111,25 @@ EXPERIMENTS = {
                          "over time among its inputs (obs_extras climb_sum, a PID's integral)?"),
     "robust-hold-sums": (["--preset", "robust", "--obs-extras", CLIMB_SUM + ",way_sum"], (0, 1, 2),
                          "robust-climb-sum with the way summed over time too (obs_extras way_sum)"),
-    "robust-residual": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5"], (0, 1, 2),
+    "robust-residual": (residual_flags(0.5), (0, 1, 2),
                         "does the robust preset fly all at once when its action corrects the hand-written "
                         "pd-hold-walls (residual.py: HoldPD) by up to half the rotors' range around hover?"),
-    "robust-residual-burn-in": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5",
-                                 "--actor-delay", "100000"], (0,),   # one seed: it kept its start
+    "robust-residual-burn-in": (residual_flags(0.5, actor_delay="100000"), (0,),   # one seed: it kept its start
                                 "robust-residual with its critic learning alone for the first 100,000 decisions, "
                                 "the actor's correction held at its start near 0 (Silver et al. 2018's burn-in)"),
-    "robust-residual-weight": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5",
-                                "--residual-weight", "0.2"], (0,),   # a probe
+    "robust-residual-weight": (residual_flags(0.5, residual_weight="0.2"), (0,),   # a probe
                                "robust-residual with -0.2 |a|^2 in its reward: does a correction that costs "
                                "keep the PD's flight where the PD is right?"),
-    "robust-residual-0.15": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.15"], (0,),   # a probe
+    "robust-residual-0.15": (residual_flags(0.15), (0,),   # a probe
                              "robust-residual with corrections of up to 0.15 of u, not 0.5"),
-    "robust-residual-sighted": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.5",
-                                 "--residual-pd", "pd-hold-sighted"], (0, 1, 2),
+    "robust-residual-sighted": (residual_flags(0.5, residual_pd="pd-hold-sighted"), (0, 1, 2),
                                 "robust-residual correcting pd-hold-sighted, the PD that acts on its flow deck "
                                 "only while the deck sees"),
-    "robust-residual-sighted-0.15": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual", "0.15",
-                                      "--residual-pd", "pd-hold-sighted"], (0, 1, 2),
+    "robust-residual-sighted-0.15": (residual_flags(0.15, residual_pd="pd-hold-sighted"), (0, 1, 2),
                                      "robust-residual-sighted with corrections of up to 0.15 of u, not 0.5: does a "
                                      "smaller correction keep the PD's all at once?"),
-    "robust-residual-sighted-0.15-empty-rooms": (["--preset", "robust", "--obs-extras", UNBIASED_FLOW, "--residual",
-                                                  "0.15", "--residual-pd", "pd-hold-sighted", "--world",
-                                                  "real-room-together-no-pillars"], (0, 1),
+    "robust-residual-sighted-0.15-empty-rooms": (residual_flags(0.15, residual_pd="pd-hold-sighted",
+                                                                world="real-room-together-no-pillars"), (0, 1),
                                                  "robust-residual-sighted-0.15 without pillars in training: what "
                                                  "do the pillars in training buy the shipped policy's setup?"),
     "robust-blind": (AUTHORITY_QUARTER + ["--obs-extras", "prev_action,range_delta,range_rate"], (0, 1),

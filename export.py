@@ -501,9 +501,7 @@ def blind_text(pd):
 
 def hold_source_text(e):
     """quad_hold.c: HoldPD, its inner loop, and the correction added, with their constants."""
-    pd = e.pd                               # the HoldPD the environment flies: its dt and blind flag
-    if not pd.walls:
-        runs.fail("its HoldPD flies without walls, which quad_hold.c does not write")
+    pd = e.pd                               # the HoldPD the environment flies (walls on): its dt, blind flag
     hold_at = e.obs_dim - sum(e.extra_sizes[name] for name in residual.HOLD_INPUTS)
     blind = (f"#define BLIND_AT      {pd.blind_at:<12}/* the flow deck's valid flag (residual.flow_valid_at) */\n"
              if pd.blind_at is not None else "")

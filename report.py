@@ -243,6 +243,11 @@ def drift_cell(test):
     return f"{test['mean_speed']:.2f} m/s, {test['near_start_share']:.0%}"
 
 
+def flag_value(result, flag):
+    """The value an experiment's results give a train.py flag."""
+    return result["flags"][result["flags"].index(flag) + 1]
+
+
 def real_room_bar_table(result):
     """The real-room bar row by row for each seed's kept policy of one experiment."""
     seeds = [s for s in result["seeds"] if "stress" in s["best"]]
@@ -612,7 +617,8 @@ def results_page(results, folder):
             "inputs (`sensors.py: flow_reading`, and the velocity, way and climb it gives) and a reward for "
             "holding its start (`world.py: hold_penalty`). The shipped `pretrained/robust.npz` is a seed of "
             f"`python experiments.py {SHIPPED_ROBUST}`: the robust preset whose action corrects, by up to "
-            "0.15 of u on each rotor, `pd-hold-sighted`, the flow deck's hand-written hold "
+            f"{flag_value(results[SHIPPED_ROBUST], '--residual')} of u on each rotor, `pd-hold-sighted`, the "
+            "flow deck's hand-written hold "
             "(`residual.py`). Each experiment flies each seed's kept policy from the 10 Table III starts "
             f"and in every world of `stress.py` ({stress.STRESS_FLIGHTS} starts each); the bar, "
             "`stress.py: REAL_ROOM_BAR` and the nominal bar, row by row for the shipped policy's "

@@ -105,8 +105,9 @@ class ResidualEnv:
     the action, its space, reset, step and the saved state is env's."""
 
     def __init__(self, env, scale, weight=0.0, base="pd-hold-walls"):
-        if problem(env.action_kind, env.obs_extras):
-            raise ValueError(problem(env.action_kind, env.obs_extras))
+        reason = problem(env.action_kind, env.obs_extras)
+        if reason:
+            raise ValueError(reason)
         if not 0.0 < float(scale) <= 2.0 or not float(weight) >= 0.0 or base not in BASES:
             raise ValueError(f"residual must be in (0, 2], its weight >= 0 and its PD one of "
                              f"{', '.join(BASES)}, got {scale}, {weight}, {base!r}")
@@ -118,7 +119,8 @@ class ResidualEnv:
         return getattr(self.__dict__["env"], name)
 
     def command(self, a):
-        """u (4,): HoldPD's command around hover plus scale * a, within [-1, 1]."""
+        """u (4,): HoldPD's command around hover plus scale * a, within [-1, 1]. A decision of the
+        PD: its sums and last climb move on, so step calls it once per decision."""
         u_pd = (self.pd(self.obs) - quadenv.HOVER_COMMAND) / self.env.authority
         return np.clip(u_pd + self.scale * np.asarray(a, float), -1.0, 1.0)
 

@@ -68,7 +68,7 @@ SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "
 # (obs_extras gyro_bias, sensors.py: body_rate). What a flow deck allows a hand-written controller.
 # pd-hold-truth: the same PD given the true velocity, way and climb (obs_extras oracle_hold).
 # pd-hold-walls: pd-hold-bias pushed off whatever its six edge, top and bottom rays see nearer
-# than wall_reach (residual.py: HoldPD, HOLD_PD; the PD the residual preset's agent corrects).
+# than wall_reach (residual.py: HoldPD, HOLD_PD; with pd-hold-sighted, the PDs train.py --residual corrects).
 HOLD_INPUTS = ["flow", *residual.HOLD_INPUTS]   # its last 5: v (2), way (2), climb
 UNBIASED_INPUTS = ["flow", "gyro_bias", *HOLD_INPUTS[1:]]                # the same, the gyro's bias left out
 HOLDS = {"pd-hold": {"obs_extras": HOLD_INPUTS},
