@@ -246,10 +246,10 @@ class DDPG:
         self.actor.backward(dJ_da * self.a_gain, actor_cache, dx=None)    # the hand-off (B, A)
         return -float(q.sum()) / B                                        # eq. (4)
 
-    def learn(self, actor=True):
+    def learn(self):
         """One update of Algorithm 1 (Lillicrap et al.): critic step and its soft target update,
         actor step through the updated critic and its target's. None until D holds batch_size
-        transitions. actor=False: the critic's alone (a burn-in: the actor waits)."""
+        transitions."""
         if len(self.buffer) < self.batch_size:
             return None
         s, a, r, s2, d = self.buffer.sample(self.batch_size, self.rng)   # a minibatch from D
@@ -258,9 +258,8 @@ class DDPG:
         self.critic_opt.step(self.critic.dtheta)
         soft_update(self.critic_targ.theta, self.critic.theta, self.tau)  # eq. (5)
         actor_loss = self.actor_grads(s)                                  # eq. (4)
-        if actor:                       # a burn-in (actor=False) leaves mu and mu' as they are
-            self.actor_opt.step(self.actor.dtheta)
-            soft_update(self.actor_targ.theta, self.actor.theta, self.tau)    # eq. (6)
+        self.actor_opt.step(self.actor.dtheta)
+        soft_update(self.actor_targ.theta, self.actor.theta, self.tau)    # eq. (6)
         self.steps += 1
         return {"critic_loss": critic_loss, "actor_loss": actor_loss, "q_mean": q_mean}
 

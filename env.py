@@ -2,8 +2,8 @@
 calling convention (reset -> (obs, info), step -> (obs, r, terminated, truncated, info)).
 
 Reading order: the numbers of IV.A, the reward terms of eq. (7) to (10) and the improved ones,
-small helpers, QuadEnv. Beside it, never imported here: world.py (the world that varies),
-sensors.py (the flow deck), gymnasium_env.py (Gymnasium's view)."""
+small helpers, QuadEnv. Beside it, never imported here: real_room/ (the world that varies, the
+flow deck) and class_kit/gymnasium_env.py (Gymnasium's view)."""
 import math
 import os
 
@@ -35,7 +35,7 @@ LAYOUTS = {
 }
 REWARDS = ("paper", "improved", "paper-velocity")   # the last: eq. (10) and V.C's velocity penalties alone
 ACTIONS = ("rotor", "hover")  # rotor: a in [0, 1] (IV.A); hover: u in [-1, 1] around hover
-OBS_EXTRAS = ("prev_action", "range_delta")   # optional memory after the 29; sensors.py adds more
+OBS_EXTRAS = ("prev_action", "range_delta")   # optional memory after the 29; real_room/sensors.py adds more
 
 # The IMU saturates like a real one at its widest full-scale setting: +-16 g and
 # +-2000 deg/s (InvenSense MPU-6000/6050 and TDK ICM-42688-P datasheets). Readings
@@ -193,15 +193,14 @@ class QuadEnv:
     """Quadrotor in the 9 x 9 x 6 m room; obs s = {R, alpha, omega, d_r} (IV.A), a = rotor commands.
     The defaults are the paper's MDP; the improved path adds action_repeat (a decision every
     k x 0.01 s), action="hover" (u in [-1, 1] around hover) and obs_extras (memory after the 29
-    inputs). world: None (the paper's room) or a world.World; sensors: None or a sensors.Sensors
-    for the obs_extras past OBS_EXTRAS. yardstick=False drops info["paper_reward"] and the rays
+    inputs). world: None (the paper's room) or a real_room.world.World; sensors: None or a
+    real_room.sensors.Sensors for the obs_extras past OBS_EXTRAS. yardstick=False drops info["paper_reward"] and the rays
     of the steps inside a decision that only it reads (train.py's loop never does)."""
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
-                 obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY,
-                 velocity_weight=IMPROVED_WEIGHTS["linear_velocity"],
-                 action_weight=IMPROVED_WEIGHTS["action"], sensors=None, yardstick=True):
+                 obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY, sensors=None,
+                 yardstick=True):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
@@ -209,7 +208,7 @@ class QuadEnv:
         for extra in obs_extras:
             if extra not in OBS_EXTRAS + (sensors.names if sensors else ()):
                 raise ValueError(f"unknown obs_extras {extra!r}: choose from {', '.join(OBS_EXTRAS)}, "
-                                 "or build with sensors.make_env for the inputs of sensors.py")
+                                 "or build with evaluate.make_env for the inputs of real_room/sensors.py")
         if int(max_steps) < 1 or int(action_repeat) < 1:
             raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
         self.world, self.yardstick = world, bool(yardstick)   # world None: the paper's room
@@ -221,11 +220,6 @@ class QuadEnv:
         self.authority = float(hover_authority)     # action="hover": rotor = 0.34 + authority u
         if not 0.0 < self.authority <= HOVER_COMMAND:
             raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
-        if not (float(velocity_weight) >= 0.0 and float(action_weight) >= 0.0):
-            raise ValueError(f"velocity_weight and action_weight must be >= 0, "
-                             f"got {velocity_weight}, {action_weight}")
-        self.weights = dict(IMPROVED_WEIGHTS, linear_velocity=float(velocity_weight),   # reward="improved"
-                            action=float(action_weight))
         self.model = compile_model(layout, world)
         self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep * self.action_repeat   # s per decision
@@ -286,12 +280,11 @@ class QuadEnv:
 
     def kwargs(self):
         """The constructor arguments that rebuild this environment, its world left out:
-        QuadEnv(**env.kwargs()) flies the paper's room (sensors.make_env adds the inputs)."""
+        QuadEnv(**env.kwargs()) flies the paper's room (evaluate.make_env adds the inputs)."""
         return {"reward": self.reward_kind, "layout": self.layout, "max_steps": self.max_steps,
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
-                "hover_authority": self.authority, "velocity_weight": self.weights["linear_velocity"],
-                "action_weight": self.weights["action"]}
+                "hover_authority": self.authority}
 
     # ---- saving and restoring an episode in flight (for interrupted training runs)
     def get_state(self):
@@ -457,8 +450,7 @@ class QuadEnv:
                         linear_velocity=linear_velocity_penalty(vel, w["linear_velocity"]),
                         angular_velocity=angular_velocity_penalty(angvel, w["angular_velocity"]),
                         yaw_rate=yaw_rate_penalty(angvel, w["angular_velocity"]))   # all of omega
-        terms = improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev,
-                                      self.weights)
+        terms = improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev)
         if self.world:
             terms.update(self.world.reward_terms(pos))
         return terms

@@ -2,37 +2,62 @@
 
 10 test episodes from Table III starts on fixed seeds, for the agent and for a random
 controller (rotor commands ~ N(0.5, 0.3), V.B) on the same seeds; one table in the terminal,
-and figures analogous to Fig. 7 and Fig. 8, rotor commands over time and paths (figures.py).
+and four figures (figures.py): fig8_*.png, roll, pitch, yaw and eq. (10) over the first flight
+(Fig. 8); fig7_*.png, each flight's time and return (Fig. 7); rotors_*.png, the rotor commands
+of the first flight; trajectories_*.png, every flight's path in the room.
 """
-import os
-
-import kernels
-
-kernels.pin()   # before numpy loads: one BLAS thread, the same float kernels on any x86 machine
+import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
 
 import argparse
 import math
+import os
 import sys
 
 import numpy as np
 
-import runs
-
 if __name__ == "__main__":
     runs.import_mujoco_or_exit("evaluate.py")   # a bad MUJOCO_GL: one line, before any work
+import ddpg_numpy as dd
 import env as quadenv
-import sensors
+import figures
+from controllers import pd
+from real_room import sensors
+from real_room.residual import ResidualEnv
 
 TEST_SEEDS = 1000              # test episode i uses seed 1000 + i (Table III starts)
 WALL_SEEDS = 2000              # wall scenario episode i uses seed 2000 + i
 EPISODES = {"test": 10, "wall": 50}    # IV.C: 10 test runs; the wall scenario: 50
 RANDOM_MEAN, RANDOM_STD = 0.5, 0.3     # V.B: the random controller's N(0.5, 0.3)
 WALL_DISTANCE, WALL_SPEED = 1.5, 1.0   # wall scenario: start 1.5 m away, flying at it at 1 m/s
-PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained", "improved.npz")
-CONTROLLERS = ("agent", "random", "pd", "pd-flow")
-BASELINE_ENV = {"random": {}, "pd": {}, "pd-flow": {"obs_extras": ["flow"]}}   # what each baseline flies in
+PRETRAINED = os.path.join(runs.ROOT, "pretrained", "improved.npz")
+CONTROLLERS = ("agent", "random", "pd")
 BAR = {"roll_deg": 5.0, "pitch_deg": 5.0, "yaw_rate_dps": 30.0}   # the nominal bar, with every start survived
 WALL_SHARE = 0.9               # and at least 90 % of the wall flights contact-free (45 of 50)
+
+
+# ---- the environment of a checkpoint, and its agent
+def make_env(residual=0.0, **kwargs):
+    """The environment that env_kwargs describe (a checkpoint's agent.env_kwargs, or a config's):
+    QuadEnv(**kwargs) with the Sensors its obs_extras need (none: the paper's inputs); with a
+    residual, the agent's action a correction on the flow deck's hold (real_room/residual.py)."""
+    extras = kwargs.get("obs_extras", ())
+    env = quadenv.QuadEnv(**kwargs, sensors=sensors.Sensors(extras) if set(extras) & set(sensors.NAMES) else None)
+    return ResidualEnv(env, residual) if residual else env
+
+
+def load_agent(path):
+    """The agent of a checkpoint, checked against the environment it names; one line if not."""
+    try:
+        agent = dd.DDPG.load(path)
+    except dd.CheckpointError as e:
+        runs.fail(str(e))
+    try:
+        env = make_env(**agent.env_kwargs)
+    except (TypeError, ValueError) as e:
+        runs.fail(f"{path}: its environment settings do not build an environment ({e})")
+    if env.obs_dim != agent.obs_dim or env.act_dim != agent.act_dim:
+        runs.fail(f"{path}: the agent expects {agent.obs_dim} inputs, its environment gives {env.obs_dim}")
+    return agent
 
 
 # ---- controllers: obs (S,) -> action (4,); each comes with the environment it flies in
@@ -46,67 +71,12 @@ def random_controller(rng):
     return lambda obs: rng.normal(RANDOM_MEAN, RANDOM_STD, 4)
 
 
-# PD gains, hand-tuned on Table III starts (not on the test seeds' outcome)
-PD = {"att_p": 0.6, "att_d": 0.08, "yaw_d": 0.05, "z_p": 0.12, "z_d": 0.15,
-      "wall_p": 0.25, "vel_d": 0.8, "max_tilt": 0.3, "z_ref": 3.0}
-
-
-def pd_controller(dt, flow=False):
-    """Cascade PD from the observation only (the classical baseline of the related work):
-    height from the down/up rangefinders, walls from the four plate-edge rangefinders,
-    attitude from R, rates from the gyro. Rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y.
-    Both layouts begin with the same 6 rays, so it flies either. flow=True ("pd-flow"):
-    its velocity from the flow deck (obs_extras "flow") instead of from the ranges."""
-    g, k, memory = 9.81, PD, {}
-
-    def act(obs):
-        R, r = obs[:9], obs[15:21]                            # r: +x -x +y -y up down
-        tilt = R[8]                                           # R22: cos of the tilt
-        z = r[5] * tilt if r[5] < 2.9 else (6.0 - r[4] * tilt if r[4] < 2.9 else k["z_ref"])
-        prev = memory.get("prev", (z, r))
-        vz = (z - prev[0]) / dt                               # height rate from the ranges
-        # velocity toward each wall from the change of its range; 0 where nothing is seen
-        seen = (r[:4] < 2.9) & (prev[1][:4] < 2.9)
-        dr = np.where(seen, (r[:4] - prev[1][:4]) / dt, 0.0)
-        vx, vy = flow_velocity(obs, memory) if flow else ((dr[1] - dr[0]) / 2, (dr[3] - dr[2]) / 2)
-        memory["prev"] = (z, r.copy())
-        # outer loop: push away from near walls, damp the seen velocity
-        ax = k["wall_p"] * (r[0] - r[1]) - k["vel_d"] * vx
-        ay = k["wall_p"] * (r[2] - r[3]) - k["vel_d"] * vy
-        pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
-        roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
-        T = (quadenv.HOVER_COMMAND + k["z_p"] * (k["z_ref"] - z) - k["z_d"] * vz) / max(tilt, 0.7)
-        return pd_inner_loop(obs, roll_ref, pitch_ref, T)    # height PD on the collective T
-    return act
-
-
-def pd_inner_loop(obs, roll_ref, pitch_ref, T):
-    """The PD's inner loop: attitude PD and yaw-rate damping from R and the gyro, mixed about the
-    collective T into rotor commands (4,); rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y."""
-    k, omega = PD, obs[12:15]
-    roll, pitch, _ = quadenv.euler_zyx(obs[:9])
-    tau_r = k["att_p"] * (roll_ref - roll) - k["att_d"] * omega[0]
-    tau_p = k["att_p"] * (pitch_ref - pitch) - k["att_d"] * omega[1]
-    tau_y = -k["yaw_d"] * omega[2]
-    # mixer: roll torque ~ sum y_i f_i, pitch torque ~ -sum x_i f_i, yaw: rotors 1, 3 +
-    return np.array([T + tau_r - tau_p + tau_y, T + tau_r + tau_p - tau_y,
-                     T - tau_r + tau_p + tau_y, T - tau_r - tau_p - tau_y])
-
-
-def flow_velocity(obs, memory):
-    """Body-frame (vx, vy) m/s from the flow deck, the last 4 inputs (sensors.flow_velocity, with
-    the gyro); the last valid one while it sees nothing."""
-    if obs[-1]:
-        memory["flow_v"] = tuple(sensors.flow_velocity(list(obs[-4:]), list(obs[12:15])))
-    return memory.get("flow_v", (0.0, 0.0))
-
-
 def baseline_factory(name):
-    """factory(seed) -> controller for the random controller or a PD; each flies the paper's
-    environment (with the flow deck for pd-flow: BASELINE_ENV), a decision per 0.01 s step."""
+    """factory(seed) -> controller for the random controller or the range PD (controllers/pd.py);
+    each flies the paper's environment, a decision per 0.01 s step."""
     if name == "random":
         return lambda seed: random_controller(np.random.default_rng(seed))
-    return lambda seed: pd_controller(0.01, flow=name == "pd-flow")   # s per decision: quad.xml's timestep
+    return lambda seed: pd.pd_controller(0.01)   # s per decision: quad.xml's timestep
 
 
 # ---- starts
@@ -233,15 +203,11 @@ def shown_path(path):
     return path if rel.startswith("..") else rel
 
 
-MOVED = {"stress": "python stress.py", "viewer": "python watch.py --viewer",
-         "gif": "python watch.py --gif FILE", "coverage": "python watch.py --coverage"}
-
-
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     p.error = runs.fail
     add = p.add_argument
-    add("--run", action="append", help="run folder (default: runs/latest, else the shipped model)")
+    add("--run", help="run folder (default: runs/latest, else the shipped model)")
     add("--checkpoint", help="a checkpoint file to evaluate instead of a run")
     add("--controller", default="agent,random",
         help=f"comma list of {', '.join(CONTROLLERS)} (default agent,random)")
@@ -252,15 +218,7 @@ def parse_args(argv=None):
     add("--json", help="write the table's numbers to this file")
     add("--no-figures", action="store_true", help="only the table")
     add("--show", action="store_true", help="also open the figures in a window")
-    for flag in MOVED:                  # flags of commands that have files of their own now
-        add("--" + flag, nargs="?", const=True, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    for flag, command in MOVED.items():
-        if getattr(args, flag):
-            runs.fail(f"--{flag} is a command of its own: {command}")
-    if args.run and len(args.run) > 1:
-        runs.fail(f"to compare runs: python compare.py {' '.join(args.run)}")
-    args.run = args.run[0] if args.run else None
     args.names = [c for c in args.controller.split(",") if c]
     bad = [c for c in args.names if c not in CONTROLLERS]
     if bad or not args.names:
@@ -279,17 +237,16 @@ def build_controllers(args):
     layout = "a"
     if "agent" in args.names:
         path, run = runs.find_checkpoint(args.checkpoint, args.run, PRETRAINED)
-        agent = runs.load_agent(path)
+        agent = load_agent(path)
         kwargs = dict(agent.env_kwargs, max_steps=args.max_steps)
         layout = kwargs["layout"]
-        controllers["agent"] = (lambda seed: agent_controller(agent), sensors.make_env(**kwargs))
+        controllers["agent"] = (lambda seed: agent_controller(agent), make_env(**kwargs))
         out = out or run
         label = f"{shown_path(path)} ({kwargs['reward']} reward)"   # figure titles
         print(f"agent: {label}")
-    for name in ("random", "pd", "pd-flow"):
+    for name in ("random", "pd"):
         if name in args.names:
-            env = sensors.make_env(layout=layout, max_steps=args.max_steps, **BASELINE_ENV[name])
-            controllers[name] = (baseline_factory(name), env)
+            controllers[name] = (baseline_factory(name), quadenv.QuadEnv(layout=layout, max_steps=args.max_steps))
     return controllers, out or os.path.join("runs", "eval"), label
 
 
@@ -304,9 +261,8 @@ def main(argv=None):
             runs.write_json(args.json, summaries)
         if not args.no_figures:
             os.makedirs(out, exist_ok=True)
-            import figures      # matplotlib, only when there are figures to draw
-            for path in figures.save_figures(results, out, args.scenario, BAR, args.show, label):
-                print(f"wrote {path}")
+            for path, what in figures.save_figures(results, out, args.scenario, BAR, args.show, label):
+                print(f"wrote {path}: {what}")
         return 0
     except runs.BadInput as e:
         return runs.report_bad_input("evaluate.py", e)

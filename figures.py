@@ -11,9 +11,13 @@ import env as quadenv
 SCENARIO_TITLES = {"test": "Table III test starts",
                    "wall": "wall scenario (1.5 m from a wall, flying at it at 1 m/s)"}
 FIRST_FLIGHT = {"test": "first test case", "wall": "first flight"}
-CONTROLLER_TEXT = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "hand-tuned cascade PD",
-                   "pd-flow": "the PD, its velocity from the flow deck"}
-COLORS = {"agent": "tab:blue", "random": "tab:orange", "pd": "tab:green", "pd-flow": "tab:olive"}
+CONTROLLER_TEXT = {"random": "rotor commands ~ N(0.5, 0.3) (V.B)", "pd": "hand-tuned cascade PD"}
+COLORS = {"agent": "tab:blue", "random": "tab:orange", "pd": "tab:green"}
+FIGURES = {   # what each figure of save_figures shows, for the lines evaluate.py prints
+    "fig8": "roll, pitch, yaw and eq. (10) over the first flight (the paper's Fig. 8)",
+    "fig7": "time flown and eq. (10) return of every flight (Fig. 7)",
+    "rotors": "the four rotor commands over the first flight",
+    "trajectories": "every flight's path in the room, crashes marked"}
 CRASH_MARKERS = {"floor": "v", "wall": "s", "ceiling": "^"}   # the surface a crash hit
 PER_FLIGHT_BARS = 10           # Fig. 7: one bar per flight up to this many flights, else a summary
 BAR_KEYS = {"roll": "roll_deg", "pitch": "pitch_deg", "yaw rate": "yaw_rate_dps"}   # evaluate.BAR's
@@ -84,7 +88,8 @@ def draw_fig7(plt, all_results, scenario, source):
 
 def draw_fig8(plt, all_results, scenario, source, step_s, bar):
     """Fig. 8 analogue over the first flight: roll, pitch, yaw (from its start), yaw rate and
-    eq. (10) per physics step of step_s s, with the limits of the nominal bar (evaluate.BAR).
+    eq. (10) per physics step of step_s s; beside roll, pitch and yaw rate the running mean of
+    their magnitude (dashed) against the nominal bar's limit on it (evaluate.BAR).
     The angle panels are scaled to the agent (the first controller): a curve that leaves the
     scale is marked where it leaves."""
     names, bar_lines = list(all_results), {k: bar[key] for k, key in BAR_KEYS.items()}
@@ -100,8 +105,10 @@ def draw_fig8(plt, all_results, scenario, source, step_s, bar):
              zip(traces[names[0]][1], ("roll", "pitch", "yaw", "yaw rate"))]
     for name, (t, angles, first, dt) in traces.items():
         label = f"{name}: " + (f"crashed at {first['time']:.2f} s" if first["crashed"] else "survived")
-        for ax, y, lim in zip(axes, angles, scale):
+        for ax, y, lim, key in zip(axes, angles, scale, ("roll", "pitch", None, "yaw rate")):
             ax.plot(t, y, color=COLORS[name], label=label if ax is axes[0] else None)
+            if key:   # the bar limits a mean over the flight: the running mean of |y| is what it holds
+                ax.plot(t, np.cumsum(np.abs(y)) / np.arange(1, len(y) + 1), color=COLORS[name], ls="--", lw=1)
             out = np.flatnonzero(np.abs(y) > lim)
             if out.size:                                     # where it leaves the scale
                 i = out[0]
@@ -115,11 +122,10 @@ def draw_fig8(plt, all_results, scenario, source, step_s, bar):
         axes[4].plot(t, per_step, color=COLORS[name])
     for ax, key in zip(axes, ("roll", "pitch", None, "yaw rate")):
         if key:
-            for sign in (-1, 1):
-                ax.axhline(sign * bar_lines[key], color="k", ls="--", lw=0.8,
-                           label=f"the bar: mean |{key}| under {bar_lines[key]:g} {BAR_UNITS[key]}"
-                           if sign > 0 else None)
-            ax.legend(*[h[-1:] for h in ax.get_legend_handles_labels()], loc="upper right", fontsize=8)
+            line = ax.axhline(bar_lines[key], color="k", ls=":", lw=1)
+            mean = ax.plot([], [], color="gray", ls="--", lw=1)[0]
+            ax.legend([mean, line], [f"running mean |{key}| of the flight", f"the bar: that mean under "
+                                     f"{bar_lines[key]:g} {BAR_UNITS[key]} at the end"], loc="upper right", fontsize=8)
     handles, labels = axes[0].get_legend_handles_labels()
     handles, labels = handles[:len(names)], labels[:len(names)]
     handles += axes[0].plot([], [], "^", color="gray", mec="k", ms=9)
@@ -191,18 +197,19 @@ def draw_paths(plt, all_results, scenario, source):
 
 
 def save_figures(all_results, out, scenario, bar, show=False, source=None):
-    """fig7_*, fig8_*, rotors_* and trajectories_*.png of the flights in all_results; bar: the
-    nominal bar (evaluate.BAR) that Fig. 8 draws; source names the agent's checkpoint in the titles."""
+    """fig8_*, fig7_*, rotors_* and trajectories_*.png of the flights in all_results; bar: the
+    nominal bar (evaluate.BAR) that Fig. 8 draws; source names the agent's checkpoint in the titles.
+    Returns [(path, what it shows)]."""
     import matplotlib
     if not show:
         matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     step_s = quadenv.compile_model("a").opt.timestep          # one physics step, 0.01 s
-    drawn = {"fig7": draw_fig7(plt, all_results, scenario, source),
-             "fig8": draw_fig8(plt, all_results, scenario, source, step_s, bar),
+    drawn = {"fig8": draw_fig8(plt, all_results, scenario, source, step_s, bar),
+             "fig7": draw_fig7(plt, all_results, scenario, source),
              "rotors": draw_rotors(plt, all_results, scenario, source),
              "trajectories": draw_paths(plt, all_results, scenario, source)}
-    paths = [savefig(fig, out, f"{name}_{scenario}.png") for name, fig in drawn.items()]
+    paths = [(savefig(fig, out, f"{name}_{scenario}.png"), FIGURES[name]) for name, fig in drawn.items()]
     if show:
         plt.show()
     plt.close("all")

@@ -8,12 +8,24 @@ train.py calls these by name. A run folder runs/<preset>-seed<seed>/ holds
   train.log       every line the run printed
   training.png    return, length, crashes, validations, critic loss and Q (the analogue of Fig. 6)
 Bad input ends in one line and status 2 (BadInput); Ctrl-C and SIGTERM save, then stop.
+Every program imports this file first: before numpy loads, it asks for one BLAS thread (faster
+than two on these small matrices) and, on x86, the same float kernels whatever more the CPU
+offers (AVX-512), so that a seed gives the same run on more machines. A variable already set in
+the environment wins.
 """
-import csv
+import os
+import platform
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+if platform.machine() in ("x86_64", "AMD64"):
+    os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
+    os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR")
+
+import csv  # noqa: E402  (after the variables above, as numpy must be)
 import glob
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -21,6 +33,8 @@ import time
 import numpy as np
 
 import ddpg_numpy as dd
+
+ROOT = os.path.dirname(os.path.abspath(__file__))   # the repository: results/, pretrained/, the docs
 
 EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_SIGINT, EXIT_SIGTERM = 2, 3, 130, 143
 REPORT_SECONDS = 10.0          # at least one progress line this often
@@ -37,6 +51,11 @@ class Diverged(Exception):
 
 def fail(msg):
     raise BadInput(msg)
+
+
+def command_of(prog):
+    """How a person runs a program of the repository from its top: train.py, or a module in a folder."""
+    return f"python {prog}" if prog.endswith(".py") else f"python -m {prog}"
 
 
 def report_bad_input(prog, error):
@@ -86,16 +105,10 @@ RULES = {   # setting: (test of value v given every setting a, what it must be)
     "world_ramp": (lambda v, a: v >= 0, "must be >= 0"),
     "hover_authority": (lambda v, a: 0 < v <= 0.34, "must be in (0, 0.34]"),
     "residual": (lambda v, a: 0 <= v <= 2, "must be in [0, 2]"),
-    "residual_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
-    "velocity_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
-    "action_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "hold_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
-    "hold_height_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
     "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
     "eval_starts": (lambda v, a: v > 0, "must be > 0"),
-    "eval_world_starts": (lambda v, a: v >= 0, "must be >= 0"),
     "update_every": (lambda v, a: v > 0, "must be > 0"),
-    "actor_delay": (lambda v, a: v >= 0, "must be >= 0"),
     "confirm_wall_share": (lambda v, a: 0 < v <= 1, "must be in (0, 1]"),
     "stop_after": (lambda v, a: v >= 0 and (v == 0 or a.get("eval_every", 1) > 0),
                    "must be >= 0, and needs --eval-every"),
@@ -216,6 +229,7 @@ class Run:
                        + ["noise_mean", "critic_loss", "actor_loss", "q_mean", "wall_seconds"])
         self.ep, self.in_episode, self.obs_in_flight = None, False, None
         self.checkpoint = os.path.join(out, "checkpoint.npz")
+        self.program = "train.py"              # what the lines it prints tell a person to run
 
     @classmethod
     def restore(cls, out, cfg, agent, env, meta, stop):
@@ -341,7 +355,7 @@ class Run:
         self.save_checkpoint(agent, env)
         if self.stop_requested:
             self.say(f"interrupted at episode {self.episode}, step {self.total_steps}: saved "
-                     f"{self.checkpoint}; continue with: python train.py --resume {self.out}")
+                     f"{self.checkpoint}; continue with: {command_of(self.program)} --resume {self.out}")
             return EXIT_SIGINT if self.stop.signal == signal.SIGINT else EXIT_SIGTERM
         self.say(f"done: {self.episode} episodes, {self.total_steps:,} steps in {clock(self.wall)} "
                  f"({self.total_steps / max(1e-9, self.wall):.0f} steps/s); saved {self.checkpoint}")
@@ -362,7 +376,7 @@ class Run:
         kept = (f"the last good checkpoint {self.checkpoint} is kept" if os.path.exists(self.checkpoint)
                 else "no checkpoint had been written yet")
         self.say(f"training diverged: {error}; {kept} (episode {self.episode} was the last logged)")
-        print(f"train.py: error: training diverged: {error}", file=sys.stderr)
+        print(f"{self.program}: error: training diverged: {error}", file=sys.stderr)
         return EXIT_DIVERGED
 
     def close(self):
@@ -399,11 +413,11 @@ class Run:
         recent = self.rows[-100:]
         avg = lambda k: sum(float(r[k]) for r in recent) / max(1, len(recent))
         rate = (self.total_steps - self.t0_steps) / max(1e-9, time.perf_counter() - self.t0)
-        left, qualifier = time_left(self.rows, self.cfg, self.episode, self.wall, self.validations)
+        left, say = time_left(self.rows, self.cfg, self.episode, self.wall, self.validations)
         return (f"episode {self.episode:>6}/{self.cfg['episodes']} | steps {self.total_steps:>9,} | "
                 f"return(100) {avg('return'):9.1f} | length(100) {avg('length'):7.1f} | "
                 f"crash {100 * avg('crashed'):5.1f}% | {rate:6.0f} steps/s | "
-                f"{clock(self.wall)} elapsed, ~{clock(left)} left{qualifier}")
+                f"{clock(self.wall)} elapsed, " + (say if left is None else f"~{clock(left)} {say}"))
 
 
 def rank(v):
@@ -413,36 +427,34 @@ def rank(v):
 
 
 def time_left(rows, cfg, episode, wall, validations=()):
-    """(seconds, qualifier) to the end of the run, counted in steps: the episodes left times
-    the mean length of the last 100 episodes, at the seconds per step of those episodes (their
-    learning and validations included); never past the --max-minutes or --decisions bound.
-    With a stop rule, the episodes left are those of its patience once the best passes, and
-    the estimate is an upper bound ("at most") before."""
-    # Episodes grow longer as the policy learns, so the time per episode so far (or the
-    # length of the early episodes) says far too little time early on. The last 100 episodes
-    # describe the policy as it is now; the other bound, every episode left flying to
-    # --max-steps, is many times too long while the policy still crashes. The estimate still
-    # falls short while episodes keep growing, and a --stop-after end may come sooner.
+    """(seconds, how to say them) to the end of the run, counted in decisions at the seconds per
+    decision of the last 100 episodes (their learning and validations included), never past the
+    --max-minutes or --decisions bound; (None, ...) inside the warm-up, which learns nothing and so
+    says nothing of the time a decision will take. Without a stop rule, the episodes left fly as
+    long as the last 100 did. With one, before a policy passes: every episode left flying to its
+    cap, an upper bound that a passing policy cuts short; after: the episodes of its patience."""
+    steps = int(rows[-1]["steps"])
+    if steps < cfg.get("warmup", 0):
+        return None, f"learning starts at step {cfg['warmup']:,}"
     recent = rows[-100:]
     before = rows[-101] if len(rows) > 100 else {"steps": 0, "wall_seconds": 0.0}   # their clock
     seconds = float(recent[-1]["wall_seconds"]) - float(before["wall_seconds"])
-    seconds_per_step = seconds / max(1, int(recent[-1]["steps"]) - int(before["steps"]))
-    mean_length = sum(int(r["length"]) for r in recent) / len(recent)
-    episodes_left, qualifier = cfg["episodes"] - episode, ""
+    seconds_per_step = seconds / max(1, steps - int(before["steps"]))
+    per_episode, episodes_left, say = sum(int(r["length"]) for r in recent) / len(recent), cfg["episodes"] - episode, "left"
     if cfg.get("stop_after") and cfg.get("eval_every"):
         best = max(range(len(validations)), key=lambda i: rank(validations[i])) if validations else None
         if best is not None and validations[best]["passes"]:      # the rule's patience, unless beaten
             checks_left = cfg["stop_after"] - (len(validations) - best)
             episodes_left = min(episodes_left, checks_left * cfg["eval_every"]
                                 - (episode - validations[-1]["episode"]))
-        else:
-            qualifier = " at most"
-    left = episodes_left * mean_length * seconds_per_step
+        else:                        # no policy passes yet: each episode to its cap, the longest it can be
+            per_episode, say = cfg["max_steps"] // cfg["action_repeat"], "left at most, less once a policy passes"
+    left = episodes_left * per_episode * seconds_per_step
     if cfg.get("decisions"):
-        left = min(left, max(0, cfg["decisions"] - int(recent[-1]["steps"])) * seconds_per_step)
+        left = min(left, max(0, cfg["decisions"] - steps) * seconds_per_step)
     if cfg["max_minutes"]:
         left = min(left, max(0.0, 60 * cfg["max_minutes"] - wall))
-    return left, qualifier
+    return left, say
 
 
 # ---- reading a run back: which checkpoint it keeps, and the agent in it
@@ -473,22 +485,6 @@ def checkpoint_of(run):
         if os.path.isfile(os.path.join(run, name)):
             return os.path.join(run, name)
     fail(f"{run}: no best.npz or checkpoint.npz in it")
-
-
-def load_agent(path):
-    """The agent of a checkpoint, checked against the environment it names; one line if not."""
-    import sensors   # here, not at the top: import_mujoco_or_exit runs before mujoco loads
-    try:
-        agent = dd.DDPG.load(path)
-    except dd.CheckpointError as e:
-        fail(str(e))
-    try:
-        env = sensors.make_env(**agent.env_kwargs)
-    except (TypeError, ValueError) as e:
-        fail(f"{path}: its environment settings do not build an environment ({e})")
-    if env.obs_dim != agent.obs_dim or env.act_dim != agent.act_dim:
-        fail(f"{path}: the agent expects {agent.obs_dim} inputs, its environment gives {env.obs_dim}")
-    return agent
 
 
 def has_display():

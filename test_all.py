@@ -6,15 +6,16 @@ that lose nothing, and past the paper. Each test asserts a number that could be 
 physics against hand calculations, rewards against hand-worked cases, gradients against
 finite differences, and same seed -> same numbers.
 """
-import kernels
-
-kernels.pin()   # before numpy loads: the same float kernels as the programs the tests start
+import runs  # noqa: I001  (first: the same float kernels as the programs the tests start)
 
 import copy
 import csv
+import glob
+import importlib
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -29,12 +30,11 @@ import ddpg_numpy as dd
 import env as quadenv
 import evaluate
 import figures
-import residual
-import runs
-import sensors
 import train
-import world as quadworld
-from exercises import numerical_grad as num_grad   # centred finite differences, h = 1e-5
+from class_kit.exercises import numerical_grad as num_grad   # centred finite differences, h = 1e-5
+from controllers import pd
+from real_room import residual, sensors
+from real_room import world as quadworld
 from ddpg_numpy import (ACTOR_LR, BATCH_SIZE, BUFFER_SIZE, CRITIC_LR, DDPG, FORMAT, GAMMA, HIDDEN,
                         MLP, OUT_KINDS, TAU, Adam, CheckpointError, ReplayBuffer, soft_update)
 from env import QuadEnv, collision_reward, orientation_reward, range_reward
@@ -45,10 +45,10 @@ LEVEL = [1.0, 0.0, 0.0, 0.0]
 STILL = {"vel": [0, 0, 0], "angvel": [0, 0, 0]}
 
 
-def varied(world=None, hold=(0.0, 0.0), **kwargs):
-    """QuadEnv(**kwargs) with its sensors, in a world.World of the given ranges and hold weights
+def varied(world=None, hold=0.0, **kwargs):
+    """QuadEnv(**kwargs) with its sensors, in a world.World of the given ranges and hold weight
     (none: the paper's room)."""
-    return sensors.make_env(**kwargs, world=None if world is None else quadworld.World(world, *hold))
+    return evaluate.make_env(**kwargs, world=None if world is None else quadworld.World(world, hold))
 
 
 def still_env(pos, quat=LEVEL, world=None, **kwargs):
@@ -169,13 +169,15 @@ def test_bad_action_raises_value_error(action, words):
         e.step(action)
 
 
-def test_diverging_physics_ends_the_episode_without_nan():
+def test_diverging_physics_ends_the_episode_without_nan(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)              # MuJoCo writes its warning to MUJOCO_LOG.TXT, here
     e = QuadEnv()
     e.reset(seed=0, options={"pos": [0, 0, 3], "vel": [0, 0, 0], "angvel": [1e9, 0, 0]})
     obs, r, term, trunc, info = e.step(np.full(4, 0.34))
     assert term and info["unstable"]
     assert np.all(np.isfinite(obs)) and math.isfinite(r) and np.all(np.isfinite(info["pos"]))
     assert math.isfinite(info["paper_reward"]) and info["paper_reward"] <= -5000.0 + 14.0
+    assert os.path.isfile("MUJOCO_LOG.TXT")   # MuJoCo saw the divergence too
 
 
 @pytest.mark.parametrize("init, xy_std, vel_std", [("train", 2.0, 1.0), ("test", 0.5, 0.5)])
@@ -672,28 +674,10 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path):
 
 
 def test_bench_keeps_no_suite_time_of_a_failing_suite(monkeypatch):
-    import bench
+    from tools import bench
     monkeypatch.setattr(bench.subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 1))
     with pytest.raises(runs.BadInput, match="failed .status 1.*nothing written"):
         bench.test_suite_s()
-
-
-def test_the_column_major_code_bench_py_times_against_learns_the_same_function():
-    import bench
-    old = bench.ddpg_at(bench.COLUMN_MAJOR)
-    if old is None:
-        pytest.skip(f"no git history with commit {bench.COLUMN_MAJOR} here")
-    agents, s = [], np.random.default_rng(5).standard_normal(7)
-    for module in (dd, old):
-        ag = module.DDPG(7, 4, seed=3, batch_size=16, actor_out="tanh", act_low=-1.0)
-        fill(ag, 40, np.random.default_rng(1))
-        for _ in range(5):
-            ag.learn()
-        agents.append(ag)
-    assert np.allclose(agents[0].act(s), agents[1].act(s), rtol=0, atol=1e-12)
-    assert not np.allclose(agents[0].act(s), DDPG(7, 4, seed=3, actor_out="tanh", act_low=-1.0).act(s))
-    now, then = bench.learn_side_by_side_us(old, 7, 16, rounds=1)
-    assert now > 0 and then > 0
 
 
 def test_float32_agent():
@@ -773,9 +757,13 @@ def without_wall(rows):
     return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rows]
 
 
+def program(script):
+    """The command line of a program of the repository: train.py, or a module in a folder."""
+    return [sys.executable, os.path.join(HERE, script)] if script.endswith(".py") else [sys.executable, "-m", script]
+
+
 def run_cli(script, *args, timeout=120, **kw):
-    return subprocess.run([sys.executable, os.path.join(HERE, script), *args], cwd=HERE,
-                          capture_output=True, text=True, timeout=timeout, **kw)
+    return subprocess.run([*program(script), *args], cwd=HERE, capture_output=True, text=True, timeout=timeout, **kw)
 
 
 def test_short_training_run_writes_its_outputs(tmp_path, real_plot):
@@ -825,32 +813,6 @@ def test_update_every_k_decisions_learns_on_every_kth_step_only(tmp_path):
     assert updates[3][0] < updates[1][0] / 2.5
 
 
-def test_learn_without_the_actor_steps_the_critic_and_its_target_and_leaves_mu_and_its_target():
-    agent, rng = small_agent(), np.random.default_rng(3)
-    fill(agent, 32, rng)
-    before = {n: getattr(agent, n).theta.copy() for n in ("actor", "actor_targ", "critic", "critic_targ")}
-    stats = agent.learn(actor=False)
-    assert math.isfinite(stats["actor_loss"]) and agent.steps == 1
-    for name, theta in before.items():
-        assert np.array_equal(getattr(agent, name).theta, theta) == name.startswith("actor"), name
-    agent.learn()
-    assert not np.array_equal(agent.actor.theta, before["actor"])
-
-
-def test_actor_delay_holds_the_actor_at_its_start_for_that_many_decisions(tmp_path):
-    actors = {}
-    for delay in (0, 100000):
-        out = str(tmp_path / f"d{delay}")
-        train.main(["--episodes", "2", "--actor-delay", str(delay), "--out", out] + TINY)
-        kept = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
-        with open(os.path.join(out, "config.json")) as f:
-            cfg = json.load(f)
-        fresh = train.make_agent(cfg, train.make_env(cfg))         # the actor the run began with
-        actors[delay] = np.array_equal(kept.actor.theta, fresh.actor.theta)
-        assert kept.steps > 0 and np.array_equal(kept.actor_targ.theta, fresh.actor_targ.theta) == actors[delay]
-    assert actors == {0: False, 100000: True}
-
-
 def test_a_run_inside_its_warm_up_says_so_at_the_start_and_the_end(tmp_path, capsys):
     assert train.main(["--episodes", "2", "--warmup", "1000", "--out", str(tmp_path / "w")]
                       + TINY) == 0
@@ -872,20 +834,24 @@ def logged(lengths, seconds_per_step):
 def test_time_left_counts_steps_of_the_recent_episodes_and_the_stop_rules_patience():
     # 100 episodes of 10 steps at 0.01 s a step, then 100 of 100 steps at 0.02 s: 210 s so far
     rows = logged([10] * 100 + [100] * 100, [0.01] * 100 + [0.02] * 100)
-    cfg = {"episodes": 400, "max_minutes": 0.0}
-    assert runs.time_left(rows, cfg, 200, 210.0) == (pytest.approx(200 * 100 * 0.02), "")   # 400 s
+    cfg = {"episodes": 400, "max_minutes": 0.0, "max_steps": 300, "action_repeat": 2, "warmup": 1000}
+    assert runs.time_left(rows, cfg, 200, 210.0) == (pytest.approx(200 * 100 * 0.02), "left")   # 400 s
     assert runs.time_left(rows, dict(cfg, max_minutes=5.0), 200, 210.0)[0] == pytest.approx(90.0)
     assert runs.time_left(rows, dict(cfg, decisions=12_000), 200, 210.0)[0] == pytest.approx(1000 * 0.02)
-    assert runs.time_left(rows[:50], cfg, 50, 5.0)[0] == pytest.approx(350 * 10 * 0.01)
+    assert runs.time_left(rows[:50], cfg, 50, 5.0) == (None, "learning starts at step 1,000")   # 500 steps
+    assert runs.time_left(rows[:150], cfg, 150, 60.0)[0] == pytest.approx(250 * 55 * 105 / 5500)   # 50 and 50
     rule = dict(cfg, stop_after=5, eval_every=25)
-    assert runs.time_left(rows, rule, 200, 210.0) == (pytest.approx(400.0), " at most")   # none passes
+    left, say = runs.time_left(rows, rule, 200, 210.0)            # none passes: each episode to its cap
+    assert left == pytest.approx(200 * 150 * 0.02) and say == "left at most, less once a policy passes"
     checks = [dict(scripted(9.0, True), episode=175), dict(scripted(8.0, True), episode=200)]
-    left, qualifier = runs.time_left(rows, rule, 200, 210.0, checks)   # stood 2 of 5: 75 episodes to go
-    assert qualifier == "" and left == pytest.approx(75 * 100 * 0.02)
+    left, say = runs.time_left(rows, rule, 200, 210.0, checks)   # stood 2 of 5: 75 episodes to go
+    assert say == "left" and left == pytest.approx(75 * 100 * 0.02)
     run = runs.Run("unused", dict(cfg, report_every=10), {}, None, [], rows,
                    {"episode": 200, "total_steps": 11_000, "wall": 210.0, "validations": []})
     run.t0, run.t0_steps = time.perf_counter() - 1.0, 10_000
     assert run.progress_line().endswith("0:03:30 elapsed, ~0:06:40 left")
+    run.rows = rows[:50]
+    assert run.progress_line().endswith("elapsed, learning starts at step 1,000")
 
 
 def test_training_figure_marks_warm_up_noise_switch_curriculum_and_kept_policy():
@@ -1038,7 +1004,7 @@ def test_two_runs_compare_in_one_table_and_one_figure(tmp_path, capsys):
     for k, out in enumerate(folders):
         assert train.main(["--episodes", "3", "--seed", str(k), "--out", out] + TINY) == 0
     capsys.readouterr()
-    import compare
+    from tools import compare
     assert compare.main([folders[0], folders[1], "--episodes", "1", "--max-steps", "30",
                          "--out", str(tmp_path / "cmp"), "--json", str(tmp_path / "cmp.json")]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -1051,7 +1017,7 @@ def test_two_runs_compare_in_one_table_and_one_figure(tmp_path, capsys):
 def test_pd_controller_survives_table_III_starts():
     e = QuadEnv()
     for seed in range(3):
-        r = evaluate.run_episode(e, evaluate.pd_controller(e.dt), 7000 + seed, {"init": "test"})
+        r = evaluate.run_episode(e, pd.pd_controller(e.dt), 7000 + seed, {"init": "test"})
         assert r["survived"] and r["mean_abs_roll"] < 5 and r["mean_abs_pitch"] < 5
 
 
@@ -1423,12 +1389,14 @@ def test_shipped_model_loads_and_flies_table_III_starts():
 
 
 def test_shipped_robust_model_is_the_real_room_one_and_outflies_the_improved_in_a_4_m_s_wind():
-    import stress
+    from real_room import stress
     path = stress.SHIPPED["robust"]
     assert os.path.getsize(path) < 1_000_000
     agent, improved = dd.DDPG.load(path), dd.DDPG.load(stress.SHIPPED["improved"])
-    assert agent.meta["config"]["world"] == train.ROBUST["world"] and agent.meta["config"]["preset"] == "robust"
-    assert sensors.make_env(**agent.env_kwargs).world is None      # kwargs: the paper's room
+    for policy, given in ((agent, {"preset": "robust"}), (improved, {"reward": "improved"})):
+        made_by = train.new_config(dict(given, seed=0))      # python train.py --preset robust --seed 0
+        assert {k: policy.meta["config"][k] for k in train.SETTINGS} == {k: made_by[k] for k in train.SETTINGS}
+    assert evaluate.make_env(**agent.env_kwargs).world is None      # kwargs: the paper's room
     survived = {}
     for name, policy in (("robust", agent), ("improved", improved)):
         e = varied({"wind": 4.0}, **policy.env_kwargs)
@@ -1456,7 +1424,7 @@ def checker_warnings(check, *args, **kwargs):
 
 def test_gymnasium_ids_build_the_paper_mdp_and_the_improved_and_robust_presets():
     gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
-    import gymnasium_env  # noqa: F401  (it registers the ids)
+    from class_kit import gymnasium_env  # noqa: F401  (it registers the ids)
     for env_id, preset, k, obs_dim in (("QuadRoom-v0", "paper", 1, 29),
                                        ("QuadRoomImproved-v0", "improved", 2, 47),
                                        ("QuadRoomRobust-v0", "robust", 2, 70)):
@@ -1472,21 +1440,21 @@ def test_gymnasium_ids_build_the_paper_mdp_and_the_improved_and_robust_presets()
 
 def test_gymnasium_adapter_passes_check_env():
     gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
-    import gymnasium_env
+    from class_kit import gymnasium_env
     from gymnasium.utils.env_checker import check_env
-    for env_id, kwargs in gymnasium_env.IDS.items():
+    for env_id, preset in gymnasium_env.IDS.items():
         made = gymnasium.make(env_id)
         # the render modes need OpenGL or a display: test_gymnasium_render_modes_pass_check_env
         assert checker_warnings(check_env, made.unwrapped, skip_render_check=True) == []
         assert checker_warnings(made.reset, seed=1) == []           # Gymnasium's passive checker
         assert checker_warnings(made.step, made.action_space.sample()) == []
-        e = gymnasium_env.QuadRoomEnv(**kwargs)             # the explicit form
+        e = gymnasium_env.QuadRoomEnv(preset)               # the explicit form
         assert isinstance(e, gymnasium.Env)
         assert checker_warnings(check_env, e, skip_render_check=True) == []
         first = e.reset(seed=11)[0]
         assert np.array_equal(first, e.reset(seed=11)[0])
         assert not np.array_equal(first, e.reset(seed=12)[0])
-        assert np.array_equal(first, varied(**kwargs).reset(seed=11)[0])
+        assert np.array_equal(first, train.make_env(train.PRESETS[preset]).reset(seed=11)[0])
         assert np.array_equal(first, made.reset(seed=11)[0])
 
 
@@ -1503,7 +1471,7 @@ import warnings
 import gymnasium
 import numpy as np
 from gymnasium.utils.env_checker import check_env
-import gymnasium_env
+from class_kit import gymnasium_env
 
 class StandInViewer:                  # there is no display: what check_env's human pass needs
     opt = mujoco.MjvOption()
@@ -1579,7 +1547,7 @@ class FakeViewer:
 
 def test_gymnasium_human_mode_syncs_the_viewer_each_decision_in_real_time(monkeypatch):
     gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
-    import gymnasium_env  # noqa: F401
+    from class_kit import gymnasium_env  # noqa: F401
     import mujoco.viewer
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -1606,7 +1574,7 @@ def test_gymnasium_human_mode_syncs_the_viewer_each_decision_in_real_time(monkey
 
 def test_gymnasium_bad_render_mode_or_no_opengl_says_so_in_one_line(monkeypatch):
     gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
-    import gymnasium_env  # noqa: F401
+    from class_kit import gymnasium_env  # noqa: F401
     with pytest.raises(ValueError, match="unknown render_mode 'ansi': choose from None, human, rgb_array"), \
             pytest.warns(UserWarning, match="not in the possible render_modes"):   # gymnasium's own word
         gymnasium.make("QuadRoom-v0", render_mode="ansi")
@@ -1623,12 +1591,12 @@ def test_gymnasium_bad_render_mode_or_no_opengl_says_so_in_one_line(monkeypatch)
 
 def test_gymnasium_sync_vector_env_seeds_each_copy_and_autoresets():
     gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
-    import gymnasium_env
-    for env_id, kwargs in gymnasium_env.IDS.items():
-        k = kwargs.get("action_repeat", 1)
+    from class_kit import gymnasium_env
+    for env_id, preset in gymnasium_env.IDS.items():
+        k = train.PRESETS[preset]["action_repeat"]
         n = 3                                          # decisions per episode: max_steps = n k
         v = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make(env_id, max_steps=n * k)] * 2)
-        refs = [varied(**kwargs, max_steps=n * k) for _ in range(2)]
+        refs = [train.make_env(dict(train.PRESETS[preset], max_steps=n * k)) for _ in range(2)]
         obs, _ = v.reset(seed=[21, 22])
         assert obs.shape == (2, refs[0].obs_dim) and obs.dtype == np.float64
         assert np.array_equal(obs, [r.reset(seed=s)[0] for r, s in zip(refs, (21, 22))])
@@ -1645,15 +1613,15 @@ def test_gymnasium_sync_vector_env_seeds_each_copy_and_autoresets():
 
 def test_gymnasium_missing_gives_the_install_hint(monkeypatch):
     monkeypatch.setitem(sys.modules, "gymnasium", None)   # as if it were not installed
-    monkeypatch.delitem(sys.modules, "gymnasium_env", raising=False)
+    monkeypatch.delitem(sys.modules, "class_kit.gymnasium_env", raising=False)
     with pytest.raises(ImportError, match="pip install gymnasium"):
-        import gymnasium_env  # noqa: F401
+        importlib.import_module("class_kit.gymnasium_env")
     code = "import sys; sys.modules['gymnasium'] = None; import env, ddpg_numpy, train, evaluate"
     assert subprocess.run([sys.executable, "-c", code], cwd=HERE).returncode == 0   # never needed
 
 
 def test_ppo_without_its_optional_packages_says_how_to_install_them(capsys, monkeypatch):
-    import ppo
+    from class_kit import ppo
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)      # as if it were not installed
     assert ppo.main(["--presets", "paper", "--seeds", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -1664,15 +1632,15 @@ def test_ppo_without_its_optional_packages_says_how_to_install_them(capsys, monk
 
 
 def test_the_open_questions_table_sets_our_ddpg_beside_ppo_on_the_same_mdp():
-    import report
-    have = lambda *names: dict.fromkeys(names, {})
-    assert report.open_question_rows(have("paper", "improved")) == []
-    assert report.open_question_rows(have("paper", "improved", "paper-velocity", "ppo-paper", "ppo-improved")) \
-        == ["paper", "paper-velocity", "ppo-paper", "improved", "ppo-improved"]
+    from tools import report
+    rows = [r.split(" | ")[0].strip("| `") for r in report.open_questions_table(report.read_results(
+        os.path.join(HERE, "results"))).splitlines()[2:]]
+    assert [r.split("` (")[0] for r in rows] == ["paper", "paper-velocity", "paper-10m", "ppo-paper", "improved",
+                                                "ppo-improved"]
 
 
 def test_viewer_or_show_without_display_says_so_and_exits_2(capsys, monkeypatch):
-    import watch
+    from tools import watch
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     for main, flag in ((watch.main, "--viewer"), (evaluate.main, "--show")):
@@ -1681,20 +1649,11 @@ def test_viewer_or_show_without_display_says_so_and_exits_2(capsys, monkeypatch)
         assert len(err) == 1 and flag in err[0] and "display" in err[0]
 
 
-def test_the_commands_that_moved_out_of_evaluate_name_their_new_command(capsys):
-    for flags, command in ((["--stress"], "python stress.py"), (["--viewer"], "python watch.py --viewer"),
-                           (["--gif", "f.gif"], "python watch.py --gif"), (["--coverage"], "watch.py --coverage"),
-                           (["--run", "a", "--run", "b"], "python compare.py a b")):
-        assert evaluate.main(flags) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and command in err[0], (flags, err)
-
-
 def test_gif_without_opengl_says_so_in_one_line(tmp_path):
     env_vars = {k: v for k, v in os.environ.items()
                 if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
     env_vars["MUJOCO_GL"] = "glfw"          # needs a display, and there is none
-    p = run_cli("watch.py", "--controller", "pd", "--gif", str(tmp_path / "f.gif"),
+    p = run_cli("tools.watch", "--controller", "pd", "--gif", str(tmp_path / "f.gif"),
                 env=env_vars, timeout=60)
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert p.stderr.strip().count("\n") == 0 and "OpenGL" in p.stderr
@@ -1703,12 +1662,12 @@ def test_gif_without_opengl_says_so_in_one_line(tmp_path):
 
 def test_a_gl_backend_mujoco_cannot_load_is_one_line_before_any_work(tmp_path):
     env_vars = dict(os.environ, MUJOCO_GL="no-such-backend")   # mujoco's import fails on it
-    for program, flags in (("watch.py", ["--gif", "x.gif"]),
-                           ("train.py", ["--episodes", "1", "--out", str(tmp_path / "run")])):
-        p = run_cli(program, *flags, env=env_vars, timeout=60)
+    for name, flags in (("tools.watch", ["--gif", "x.gif"]),
+                        ("train.py", ["--episodes", "1", "--out", str(tmp_path / "run")])):
+        p = run_cli(name, *flags, env=env_vars, timeout=60)
         assert p.returncode == 2 and p.stdout == "" and "Traceback" not in p.stderr
         line = p.stderr.strip()
-        assert line.count("\n") == 0 and "MUJOCO_GL=no-such-backend" in line and program in line
+        assert line.count("\n") == 0 and "MUJOCO_GL=no-such-backend" in line and name in line
     assert not (tmp_path / "run").exists()                       # before any work
 
 
@@ -1763,7 +1722,7 @@ def test_world_draws_are_seeded_and_inside_their_ranges():
 
 
 def test_a_world_varying_together_puts_every_variation_at_one_point_of_its_range():
-    ranges = quadworld.check_world(dict(quadworld.WORLDS["randomised"], together=1.0))
+    ranges = quadworld.check_world(dict(quadworld.WORLDS["real-room"], together=1.0))
     rng, points, latencies = np.random.default_rng(0), [], set()
     for _ in range(40):
         w = quadworld.sample_world(rng, ranges)
@@ -1773,7 +1732,8 @@ def test_a_world_varying_together_puts_every_variation_at_one_point_of_its_range
         assert len(set(w["thrust"].tolist())) == 4      # each rotor's thrust still its own draw
         points.append(u[0]), latencies.add(w["latency"])
     assert min(points) < 0.1 and max(points) > 0.9 and latencies == {0, 1}
-    apart = quadworld.sample_world(np.random.default_rng(0), quadworld.check_world(quadworld.WORLDS["randomised"]))
+    apart = quadworld.sample_world(np.random.default_rng(0), quadworld.check_world(
+        dict(quadworld.WORLDS["real-room"], together=0.0)))
     assert not np.isclose(np.hypot(*apart["wind"]) / 5.0, apart["noise"] / 3.0)   # share 0: drawn apart
 
 
@@ -1900,12 +1860,13 @@ def test_episode_state_round_trip_with_every_variation():
 
 def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its_preset():
     robust = train.new_config(train.parse_args(["--preset", "robust"])[1])
-    assert robust["world"] == "real-room-together" and robust["reward"] == "improved"
+    assert robust["world"] == "real-room" and robust["reward"] == "improved"
     changed = {k for k, v in robust.items() if train.IMPROVED.get(k) != v}
     assert changed == {"world", "world_ramp", "hover_authority", "obs_extras", "actor_lr", "critic_lr",
-                       "batch_size", "preset", "noise_switch", "stop_after", "max_minutes",
-                       "confirm_wall_share", "hold_weight", "hold_height_weight", "episodes"}
-    assert train.make_env(robust).world.hold == (0.1, 0.1) and robust["noise_switch"] == 750
+                       "batch_size", "preset", "noise_switch", "stop_after", "confirm_wall_share",
+                       "hold_weight", "residual", "episodes"}
+    assert train.make_env(robust).world.hold == 0.1 and robust["noise_switch"] == 750
+    assert isinstance(train.make_env(robust), residual.ResidualEnv) and robust["residual"] == 0.15
     assert "range_rate" in robust["obs_extras"] and robust["hover_authority"] > quadenv.HOVER_AUTHORITY
     by_reward = train.new_config(train.parse_args(["--reward", "improved"])[1])
     by_preset = train.new_config(train.parse_args(["--preset", "improved"])[1])
@@ -1917,7 +1878,7 @@ def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its
 
 
 def test_stress_table_flies_every_condition_and_agrees_with_a_direct_flight(tmp_path, capsys):
-    import stress
+    from real_room import stress
     seeds = {"test": evaluate.TEST_SEEDS, "wall": evaluate.WALL_SEEDS, "val": train.VALIDATION_SEED}
     flights = range(stress.STRESS_SEEDS, stress.STRESS_SEEDS + stress.STRESS_FLIGHTS)
     assert all(not set(flights) & set(range(s, s + 100)) for s in seeds.values())   # disjoint
@@ -1928,7 +1889,7 @@ def test_stress_table_flies_every_condition_and_agrees_with_a_direct_flight(tmp_
     assert list(cells) == list(stress.STRESS) and all(c in text for c in stress.STRESS)
     assert {"improved", "pd", "random"} <= set(cells["nominal"]) and (tmp_path / "stress.png").exists()
     e = varied(stress.STRESS["mass +20 %"], max_steps=40)     # one cell again, by hand
-    direct = [evaluate.run_episode(e, evaluate.pd_controller(0.01), stress.STRESS_SEEDS, {"init": "test"})]
+    direct = [evaluate.run_episode(e, pd.pd_controller(0.01), stress.STRESS_SEEDS, {"init": "test"})]
     cell = cells["mass +20 %"]["pd"]
     assert cell["survived"] == sum(r["survived"] for r in direct) and cell["flights"] == 1
     assert cell["speed"] == pytest.approx(np.mean([r["mean_speed"] for r in direct]))
@@ -1939,14 +1900,14 @@ def test_stress_table_flies_every_condition_and_agrees_with_a_direct_flight(tmp_
     assert stress.main(["--controller", "random", "--episodes", "2", "--flights", "wind 4 m/s"]) == 0
     text = capsys.readouterr().out                            # one row, then a line per flight
     assert "wind 4 m/s" in text and "nominal" not in text and "stress.png" not in text
-    e = stress.stress_env(evaluate.BASELINE_ENV["random"], "wind 4 m/s", quadenv.MAX_STEPS)
+    e = stress.stress_env({}, "wind 4 m/s", quadenv.MAX_STEPS)
     for seed in flights[:2]:
         r = evaluate.run_episode(e, evaluate.random_controller(np.random.default_rng(seed)), seed, {"init": "test"})
         assert r["crashed"] and f"seed {seed}: {r['time']:5.2f} s, touched {r['touched']} at" in text
 
 
 def test_world_curriculum_scales_every_range_toward_nominal():
-    world = quadworld.WORLDS["randomised"]
+    world = quadworld.WORLDS["real-room"]
     assert quadworld.scale_world(world, 0.0) == quadworld.NOMINAL_WORLD
     assert quadworld.scale_world(world, 1.0) == quadworld.check_world(world)
     half = quadworld.scale_world(world, 0.5)
@@ -1966,7 +1927,7 @@ def test_a_robust_run_widens_its_world_episode_by_episode():
     for episode, strength in ((0, 0.0), (2, 0.5), (4, 1.0), (9, 1.0)):
         run.episode = episode
         train.start_episode(cfg, env, run)
-        assert env.world.ranges == quadworld.scale_world(quadworld.WORLDS["real-room-together"], strength)
+        assert env.world.ranges == quadworld.scale_world(quadworld.WORLDS["real-room"], strength)
     assert train.make_env(cfg, world="nominal").world is None        # validation's: the paper's room
 
 
@@ -1980,8 +1941,15 @@ def without_clock(seed):
             "validations": [{k: v for k, v in u.items() if k != "wall"} for u in seed["validations"]]}
 
 
+SMOKE = (["--preset", "improved", "--episodes", "3", "--max-steps", "60", "--buffer-size", "300",
+          "--batch-size", "16", "--hidden", "16,16", "--warmup", "50", "--eval-every", "1",
+          "--eval-starts", "1"], (0, 1), "a tiny experiment")   # an experiment of the tests' own
+
+
 def test_an_interrupted_experiment_continues_to_the_results_of_an_uninterrupted_one(tmp_path, monkeypatch):
-    import experiments
+    from tools import experiments
+    monkeypatch.setitem(experiments.EXPERIMENTS, "smoke", SMOKE)
+    monkeypatch.setitem(experiments.EVALUATION, "smoke", {"test": 2, "wall": 2})
     dirs = lambda name: ["--runs-dir", str(tmp_path / name / "runs"), "--results-dir", str(tmp_path / name)]
     cut = experiments.run_folder(str(tmp_path / "cut" / "runs"), "smoke", 1)
     with monkeypatch.context() as m:      # seed 1 stopped by a real SIGINT after episode 2 of 3
@@ -2006,14 +1974,14 @@ def test_an_interrupted_experiment_continues_to_the_results_of_an_uninterrupted_
     assert experiments.main(["nope"] + dirs("cut")) == 2 and experiments.main(dirs("cut")) == 2
 
 
-def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path, capsys):
-    import experiments
+def synthetic_results(tmp_path):
+    """A results folder of three files whose cells are worked out by hand in the tests below."""
     seed = {"seed": 0, "episodes": 3, "steps": 90, "wall_minutes": 0.5, "validations": [
         {"episode": e, "steps": 30 * e, "wall": 10.0 * e, "score": 0.0, "survived": e, "n": 10,
-         "paper_return": 100.0 * e, "world_survived": None} for e in (1, 2, 3)]}
+         "paper_return": 100.0 * e} for e in (1, 2, 3)]}
     flown = lambda survived, roll, yaw: {"episodes": 10, "survived": survived, "mean_abs_roll_deg": roll,
                                          "mean_abs_pitch_deg": 1.0, "mean_abs_yaw_rate_dps": yaw,
-                                         "mean_paper_return": 1000.0, "mean_speed": 0.5}
+                                         "mean_paper_return": 1000.0, "mean_speed": 0.5, "mean_time_s": 20.0}
     seeds = [dict(seed, best={"test": flown(10, 2.0, 10.0), "wall": dict(flown(46, 0, 0), episodes=50)},
                   last={"test": flown(7, 9.0, 40.0), "wall": dict(flown(20, 0, 0), episodes=50)}),
              dict(seed, seed=1, wall_minutes=1.5, steps=4000,
@@ -2022,29 +1990,67 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
     results = tmp_path / "results"
     runs.write_json(str(results / "improved.json"), {"experiment": "improved", "seeds": seeds})
     runs.write_json(str(results / "earlier-stop.json"), {"experiment": "earlier-stop", "seeds": seeds})
-    pd = {"test": flown(10, 0.25, 0.4), "wall": dict(flown(50, 0, 0), episodes=50)}
+    pd_flights = {"test": flown(10, 0.25, 0.4), "wall": dict(flown(50, 0, 0), episodes=50)}
     runs.write_json(str(results / "baselines.json"), {"experiment": "baselines", "controllers": {
-        "pd": pd, "random": {"test": flown(0, 50.0, 70.0), "wall": dict(flown(0, 0, 0), episodes=50)}}})
-    assert experiments.main(["--report", "--results-dir", str(results)]) == 0
-    printed = open(results / "RESULTS.md").read()            # written beside its results
+        "pd": pd_flights, "random": {"test": flown(0, 50.0, 70.0), "wall": dict(flown(0, 0, 0), episodes=50)}}})
+    return results
+
+
+def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path):
+    from tools import experiments, report
+    folder = synthetic_results(tmp_path)
+    results = report.read_results(str(folder))
     # by hand: tilt = roll + pitch, 3 and 5 deg (last: 10 and 4); yaw 10 and 20; minutes 0.5
     # and 1.5; decisions 90 and 4000, in thousands 0.09 and 4, their mean 2; the bar
     # asks Table III 10/10, roll, pitch < 5, yaw < 30 and 45 of 50 at the wall: seed 0 only
+    table = report.results_table(results, ["pd", "improved"])
     assert ("| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) | 15 (10 to 20) | 1,000 | "
-            "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in printed
-    assert ("| nothing: the improved preset, its earlier stop rule | `earlier-stop` | 2 | 10, 10 of 10 | "
-            "4.0 (3.0 to 5.0) ") in printed                          # the ablations' reference
-    assert "| pd: hand-tuned cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in printed
-    assert ("| the last policy instead of the best (the earlier-stop runs) | `last` | 2 | 7, 10 of 10 | "
-            "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 2 (0 to 4) | 0 of 2 |") in printed
-    assert "1 of 2 |" in printed.split("report: departures")[1].splitlines()[3]   # the improved row
-    assert os.path.isfile(results / "learning_curves.png")
+            "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in table
+    assert "| pd: hand-tuned cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in table
+    rows = report.departures_table(results, ["earlier-stop", "last"]).splitlines()
+    assert rows[2].startswith("| nothing: the improved preset, its earlier stop rule | `earlier-stop` | 2 | "
+                              "10, 10 of 10 | 4.0 (3.0 to 5.0) ") and rows[2].endswith("| 1 of 2 |")
+    assert rows[3] == ("| the last policy instead of the best (the earlier-stop runs) | `last` | 2 | 7, 10 of 10 | "
+                       "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 2 (0 to 4) | 0 of 2 |")
+    assert experiments.main(["--report", "--results-dir", str(folder)]) == 0   # your own results' page
+    assert "| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) |" in open(folder / "RESULTS.md").read()
     assert experiments.main(["--report", "--results-dir", str(tmp_path / "none")]) == 2
 
 
+@pytest.mark.parametrize("damage, words", [("truncated", "not a results file (JSONDecodeError"),
+                                           ("no seeds", "no list of seeds"),
+                                           ("a seed without its best", "no best in seeds[1]"),
+                                           ("a flight summary short", "no best.test.survived in seeds[0]")])
+def test_a_damaged_results_file_is_named_in_one_line_and_nothing_is_written(tmp_path, capsys, damage, words):
+    from tools import experiments, report
+    folder = tmp_path / "results"
+    shutil.copytree(os.path.join(HERE, "results"), folder)
+    docs = [str(tmp_path / doc) for doc in experiments.DOCS]
+    for doc in experiments.DOCS:
+        shutil.copy(os.path.join(HERE, doc), tmp_path / doc)
+    path, data = folder / "layout-b.json", json.load(open(folder / "layout-b.json"))
+    if damage == "truncated":
+        path.write_text(json.dumps(data)[:500])
+    else:
+        if damage == "no seeds":
+            del data["seeds"]
+        elif damage == "a seed without its best":
+            del data["seeds"][1]["best"]
+        else:
+            del data["seeds"][0]["best"]["test"]["survived"]
+        path.write_text(json.dumps(data))
+    before = {p: open(p, "rb").read() for p in docs + glob.glob(str(folder / "*.png"))}
+    with pytest.raises(runs.BadInput, match=re.escape(f"{path}: {words}")):
+        report.write_report(str(folder), docs)
+    assert before == {p: open(p, "rb").read() for p in before}          # nothing rewritten
+    assert experiments.main(["--report", "--results-dir", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err and words in err, err
+
+
 def test_the_real_room_bar_counts_every_row_and_the_nominal_bar():
-    import report
-    import stress
+    from tools import report
+    from real_room import stress
     calm = {"episodes": 10, "survived": 10, "mean_abs_roll_deg": 2.0, "mean_abs_pitch_deg": 3.0,
             "mean_abs_yaw_rate_dps": 12.0, "mean_speed": 0.25, "near_start_share": 0.75}
     cells = lambda low: {c: {"survived": low.get(c, 20), "flights": 20} for c in stress.STRESS}
@@ -2058,26 +2064,26 @@ def test_the_real_room_bar_counts_every_row_and_the_nominal_bar():
     assert table[-1] == "| **passes the bar** |  | **yes** | no | no |"
     assert "| gusts 4 m/s RMS | 19/20 | 19/20 | 20/20 | 20/20 |" in table
     assert "| drift on the test starts: mean speed, time within 1 m of the start | - | 0.25 m/s, 75% |" in table[-3]
-    row = report.real_room_table({"robust": {"seeds": seeds}}).splitlines()[2]
-    assert row.startswith(f"| {report.REAL_ROOM['robust']} | `robust` | 3 | 1 of 3 | 19, 20, 20 | "
+    row = report.real_room_table({"robust": {"seeds": seeds}}, ["robust"]).splitlines()[2]
+    assert row.startswith(f"| {report.REAL_ROOM['robust']} | `robust` | 1 of 3 | 19, 20, 20 | "
                           "19, 20, 20 | 20, 17, 20 |"), row
     assert set(stress.REAL_ROOM_BAR) <= set(stress.STRESS) and set(stress.SINGLE) <= set(stress.REAL_ROOM_BAR)
 
 
 def test_results_md_and_the_docs_hold_what_the_report_prints_from_results():
-    import experiments
-    import report
+    from tools import experiments, report
     results = report.read_results(os.path.join(HERE, "results"))
     missing = sorted(set(experiments.EXPERIMENTS) - set(results))   # every experiment has its file
-    assert not missing, f"no results/NAME.json for {missing}: run python experiments.py NAME --results-dir results"
-    page = open(os.path.join(HERE, "RESULTS.md")).read()
-    assert page == report.results_page(results, "results"), "RESULTS.md: run python experiments.py --report"
-    blocks = report.doc_blocks(results)
-    for doc, markers in (("README.md", {"headline", "command times"}),
-                         ("WALKTHROUGH.md", {"exercise plan"} | {t for t in blocks if t.startswith("exercise: ")})):
+    assert not missing, f"no results/NAME.json for {missing}: run python -m tools.experiments NAME --results-dir results"
+    blocks = report.blocks(results)
+    for doc in experiments.DOCS:
         text = open(os.path.join(HERE, doc)).read()
-        assert all(f"<!-- report: {m} -->" in text for m in markers), (doc, markers)
-        assert text == report.fill_blocks(text, blocks), f"{doc}: run python experiments.py --report"
+        assert text == report.fill_blocks(text, blocks, doc), f"{doc}: run python -m tools.experiments --report"
+    with pytest.raises(runs.BadInput, match="no block named 'nope'"):
+        report.fill_blocks("<!-- report: nope -->\n", blocks, "X.md")
+    page = open(os.path.join(HERE, "RESULTS.md")).read()
+    assert len(page.splitlines()) <= 200 and "| curves |" not in page   # the answer key is the walkthrough's
+    assert "| curves |" in open(os.path.join(HERE, "WALKTHROUGH.md")).read()
 
 
 def test_every_pointer_of_the_docs_names_a_file_and_a_name_that_exist():
@@ -2085,32 +2091,59 @@ def test_every_pointer_of_the_docs_names_a_file_and_a_name_that_exist():
     import re
     for doc in ("README.md", "WALKTHROUGH.md", "RESULTS.md"):
         text = open(os.path.join(HERE, doc)).read()
-        for module, name in re.findall(r"`(\w+)\.py: (\w+(?:\.\w+)?)`", text):
-            assert os.path.isfile(os.path.join(HERE, module + ".py")), (doc, module)
+        for path, name in re.findall(r"`([\w/]+)\.py: (\w+(?:\.\w+)?)`", text):
+            assert os.path.isfile(os.path.join(HERE, path + ".py")), (doc, path)
+            module = path.replace("/", ".")
             obj = importlib.import_module(module)
             for part in name.split("."):
-                assert hasattr(obj, part), f"{doc}: {module}.py has no {name}"
+                assert hasattr(obj, part), f"{doc}: {path}.py has no {name}"
                 obj = getattr(obj, part)
     assert len(open(os.path.join(HERE, "README.md")).read().splitlines()) <= 250   # a front door
 
 
-def project_imports(path):
-    """The project's own modules that a file imports at its top level (not inside a function)."""
+FOLDERS = ("controllers", "real_room", "class_kit", "tools")   # what lies past the paper, by what it holds
+
+
+def project_modules():
+    """{module name: its file} of every Python file of the repository but the tests."""
+    files = [f for f in os.listdir(HERE) if f.endswith(".py") and f != "test_all.py"]
+    files += [os.path.join(d, f) for d in FOLDERS for f in os.listdir(os.path.join(HERE, d)) if f.endswith(".py")]
+    return {f[:-3].replace(os.sep, ".").removesuffix(".__init__"): f for f in files}
+
+
+def project_imports(path, modules=None):
+    """The project's own modules that a file imports, anywhere in it (inside functions too)."""
     import ast
-    own = {f[:-3] for f in os.listdir(HERE) if f.endswith(".py")}
-    tree = ast.parse(open(os.path.join(HERE, path)).read())
-    names = [a.name for node in tree.body if isinstance(node, ast.Import) for a in node.names]
-    names += [node.module for node in tree.body if isinstance(node, ast.ImportFrom)]
-    return {n for n in names if n in own}
+    modules = modules or project_modules()
+    names = set()
+    for node in ast.walk(ast.parse(open(os.path.join(HERE, path)).read())):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):   # from real_room import world: real_room.world
+            names |= {f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module
+                      for a in node.names}
+    return {n for n in names if n in modules}
 
 
-def test_the_core_files_import_none_of_the_extras():
+def test_the_top_level_is_the_paper_and_imports_run_one_way():
+    top = sorted(f for f in os.listdir(HERE) if f.endswith(".py"))
+    assert top == ["ddpg_numpy.py", "env.py", "evaluate.py", "figures.py", "runs.py", "test_all.py", "train.py"]
+    modules = project_modules()
+    graph = {m: project_imports(f, modules) for m, f in modules.items()}
     # the paper and its fix read on their own: env.py and ddpg_numpy.py import no project file
-    # (kernels.py only pins BLAS), and the extras of the real room see only env.py
-    assert project_imports("env.py") == set() and project_imports("ddpg_numpy.py") == set()
-    assert project_imports("world.py") == project_imports("sensors.py") == {"env"}
-    assert project_imports("evaluate.py") <= {"kernels", "runs", "env", "sensors"}   # figures in main()
-    assert project_imports("figures.py") == {"env"}
+    assert graph["env"] == set() and graph["ddpg_numpy"] == set()
+    assert graph["runs"] == {"ddpg_numpy", "env"} and graph["figures"] == {"env"}   # env: in plot_training
+    assert all(not m.startswith(("tools", "class_kit")) for m in graph["train"] | graph["evaluate"])
+    order, seen = [], {}                              # a depth-first walk finds any cycle
+    def visit(m, path):
+        assert seen.get(m) != "open", "import cycle: " + " -> ".join(path + [m])
+        if m not in seen:
+            seen[m] = "open"
+            for n in sorted(graph[m]):
+                visit(n, path + [m])
+            seen[m] = "done"
+    for m in sorted(graph):
+        visit(m, [])
 
 
 # =================================================================================
@@ -2134,7 +2167,7 @@ def c_exports(tmp_path_factory):
     (folder, library)})}."""
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    import export
+    from tools import export
     exports = {}
     for name, path in export.SHIPPED.items():
         agent, e = export.load_agent(path)
@@ -2179,7 +2212,7 @@ def c_flights(c_exports):
     """The first C_FLIGHTS Table III test flights of each shipped policy, flown once, by its C
     export through ctypes, with DDPG.act asked at every decision: {name: [(obs, actions, act's
     actions, survived, rotor commands)]}."""
-    import export
+    from tools import export
     flights = {}
     for name, (agent, e, built) in c_exports.items():
         c, flights[name] = export.c_policy(built["float"][1], agent.obs_dim, agent.act_dim), []
@@ -2192,7 +2225,7 @@ def c_flights(c_exports):
 
 def measured(name):
     """The numbers results/export.json holds for a shipped policy, if they are of its checkpoint."""
-    import export
+    from tools import export
     path = os.path.join(HERE, "results", "export.json")
     assert os.path.isfile(path), "no results/export.json: run python export.py --measure results/export.json"
     numbers = json.load(open(path))["policies"][name]
@@ -2273,8 +2306,8 @@ def test_quad_policy_in_c_flies_the_table_III_starts_as_numpy_does(c_flights):
                                if seed < evaluate.TEST_SEEDS + len(flights)], (name, flown)
 
 
-def test_quad_policy_int8_is_its_dequantised_actor_and_flies(c_exports, c_flights, capsys):
-    import export
+def test_quad_policy_int8_is_its_dequantised_actor_and_flies(c_exports, c_flights):
+    from tools import export
     q, scale = export.quantise(np.array([[0.5, -1.27], [0.01, 1.0]]))
     assert scale == pytest.approx(0.01) and q.tolist() == [[50, -127], [1, 100]]   # by hand
     for name, (agent, e, built) in c_exports.items():
@@ -2291,16 +2324,13 @@ def test_quad_policy_int8_is_its_dequantised_actor_and_flies(c_exports, c_flight
         # its first Table III flight here; all 10 in results/export.json, which this one must match
         survived = fly_table_iii(e, c8, 0)[2]
         assert survived == (evaluate.TEST_SEEDS not in measured(name)["table_iii_flights"]["c_int8"]["crashed_seeds"])
-        with capsys.disabled():
-            print(f"\n{name} int8: action gap to DDPG.act on {len(obs)} flight observations: largest "
-                  f"{gap.max():.3f}, mean {gap.mean():.4f}; first Table III start "
-                  f"{'survived' if survived else 'crashed'}")
+        assert gap.max() > 0       # 8 bits are not float32: the gap itself is measured in results/export.json
 
 
 def test_quad_policy_in_c_equals_ddpg_act_for_each_output_kind_of_the_actor(tmp_path):
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    import export
+    from tools import export
     e = QuadEnv()                                        # the paper's 29 inputs, rotors in [0, 1]
     obs = np.array([e.reset(seed=i, options={"init": "test"})[0] for i in range(50)])   # (50, 29)
     rng = np.random.default_rng(0)
@@ -2337,9 +2367,9 @@ def test_quad_policy_memory_in_c_builds_the_observation_as_env_py_does_over_real
 def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seeing(tmp_path):
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    import export
+    from tools import export
     every = ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb"]
-    e = sensors.make_env(reward="improved", action="hover", action_repeat=2, obs_extras=every)
+    e = evaluate.make_env(reward="improved", action="hover", action_repeat=2, obs_extras=every)
     agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0, obs_scale=e.obs_scale())
     agent.env_kwargs = e.kwargs()
     agent.save(str(tmp_path / "every.npz"))
@@ -2364,7 +2394,7 @@ def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seei
         assert np.ptp([o[-3:-1] for o in seen]) > 0.05 and np.ptp([o[-1] for o in seen]) > 0.05  # it moved
     assert blind > 0                                                # and some readings were blind
     for extras in (["flow", "flow_climb"], ["range_delta"]):          # what each block reads, alone
-        e = sensors.make_env(reward="improved", action="hover", obs_extras=extras)
+        e = evaluate.make_env(reward="improved", action="hover", obs_extras=extras)
         agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0)
         agent.env_kwargs = e.kwargs()
         agent.save(str(tmp_path / "alone.npz"))
@@ -2373,7 +2403,7 @@ def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seei
 
 
 def test_export_of_a_missing_checkpoint_or_to_an_unwritable_folder_is_one_line_and_status_2(tmp_path, capsys):
-    import export
+    from tools import export
     in_the_way = tmp_path / "a_file"
     in_the_way.write_text("")
     cases = {"no such file": [str(tmp_path / "nope.npz"), "--out", str(tmp_path / "c")],
@@ -2383,7 +2413,7 @@ def test_export_of_a_missing_checkpoint_or_to_an_unwritable_folder_is_one_line_a
     for words, argv in cases.items():
         assert export.main(argv) == 2, argv
         err = capsys.readouterr().err
-        assert err.startswith("export.py: error: ") and words in err and err.count("\n") == 1, err
+        assert err.startswith("tools.export: error: ") and words in err and err.count("\n") == 1, err
 
 
 # =================================================================================
@@ -2441,7 +2471,7 @@ def wrong_answers():
 
 
 def test_each_checker_passes_the_reference_and_catches_a_likely_mistake():
-    import exercises
+    from class_kit import exercises
     reference = {name: getattr(owner, attr) for name, ((owner, attr), _) in exercises.EXERCISES.items()}
     wrong = wrong_answers()
     assert set(wrong) == set(exercises.EXERCISES)
@@ -2456,16 +2486,16 @@ def test_each_checker_passes_the_reference_and_catches_a_likely_mistake():
 @pytest.mark.parametrize("name", ["target", "critic_grads", "actor_grads", "soft_update", "mlp_backward",
                                   "orientation_reward", "range_reward"])
 def test_exercise(name):
-    """Your answer in exercises.py: python -m pytest -q test_all.py -k exercise"""
-    import exercises
+    """Your answer in class_kit/exercises.py: python -m pytest -q test_all.py -k exercise"""
+    from class_kit import exercises
     written, problems = exercises.check(name)
     if not written:
-        pytest.skip(f"exercises.{name} is blank: write it, then run this again")
+        pytest.skip(f"blank left: {name} in class_kit/exercises.py (write it, then run this again)")
     assert not problems, f"exercises.{name}: " + "; ".join(problems)
 
 
 def test_your_answers_that_pass_fly_in_place_of_the_reference(monkeypatch):
-    import exercises
+    from class_kit import exercises
     for owner, attr in [spec for spec, _ in exercises.EXERCISES.values()]:
         monkeypatch.setattr(owner, attr, getattr(owner, attr))     # put back after the test
     reference_target = dd.DDPG.target
@@ -2477,6 +2507,22 @@ def test_your_answers_that_pass_fly_in_place_of_the_reference(monkeypatch):
     assert said["critic_grads"] == "not written" and dd.DDPG.critic_grads is not exercises.critic_grads
 
 
+def test_the_exercises_train_beside_train_py_and_never_take_runs_latest(tmp_path, monkeypatch, capsys):
+    from class_kit import exercises
+    for owner, attr in [spec for spec, _ in exercises.EXERCISES.values()]:
+        monkeypatch.setattr(owner, attr, getattr(owner, attr))     # put back after the test
+    monkeypatch.chdir(tmp_path)
+    assert train.main(["--reward", "improved", "--episodes", "1", *TINY]) == 0   # the lesson's own run
+    with monkeypatch.context() as m:                               # the student's, stopped by Ctrl-C
+        interrupt_at_episode(m, 1)
+        assert exercises.main(["--reward", "improved", "--episodes", "3", *TINY]) == 130
+    said = capsys.readouterr().out
+    mine = os.path.join("runs", "exercises", "improved-seed0")
+    assert f"continue with: python -m class_kit.exercises --resume {mine}" in said
+    assert os.path.realpath(os.path.join("runs", "latest")) == str(tmp_path / "runs" / "improved-seed0")
+    assert exercises.main(["--resume", mine]) == 0 and len(read_log(mine)) == 3
+
+
 def keep_the_reference(monkeypatch):
     """Every name a silent bug may replace, put back after the test."""
     for owner, attr in ((dd.DDPG, "target"), (dd, "soft_update"), (dd.DDPG, "learn"), (dd.DDPG, "remember"),
@@ -2485,7 +2531,7 @@ def keep_the_reference(monkeypatch):
 
 
 def test_each_silent_bug_changes_exactly_the_line_it_names(monkeypatch, tmp_path):
-    import silent_bugs
+    from class_kit import silent_bugs
     keep_the_reference(monkeypatch)
     assert set(silent_bugs.BUGS) == set(silent_bugs.APPLY)
     rng = np.random.default_rng(6)
@@ -2536,81 +2582,26 @@ def test_flow_is_velocity_over_height_plus_the_rotation_by_hand():
     assert sensors.flow_reading(tilted, 1.0, [0, 0, 0], [0, 0, 0])[2] == pytest.approx(1 / math.cos(math.radians(30)))
 
 
-def test_pd_flow_reads_back_the_body_velocity_the_flow_deck_saw():
-    yawed = rot_from_euler(0, 0, math.pi / 2).ravel().tolist()   # world +x is body -y
-    angvel = [0.2, -0.1, 0.0]
-    reading = sensors.flow_reading(yawed, 2.0, [0.6, 0.0, 0.0], angvel)
-    obs = np.array(yawed + [0.0] * 3 + angvel + [3.0] * 14 + reading)
-    memory = {}
-    assert evaluate.flow_velocity(obs, memory) == pytest.approx((0.0, -0.6))     # body frame, m/s
-    blind = np.concatenate([obs[:-4], sensors.FLOW_INVALID])
-    assert evaluate.flow_velocity(blind, memory) == pytest.approx((0.0, -0.6))   # the last valid one
-    assert evaluate.flow_velocity(blind, {}) == (0.0, 0.0)
-    e = sensors.make_env(**evaluate.BASELINE_ENV["pd-flow"])
-    assert e.obs_dim == 33 and evaluate.baseline_factory("pd-flow")(0)(e.reset(seed=0)[0]).shape == (4,)
-
-
-def test_climb_sum_is_the_climb_summed_and_leaking_over_hold_time_by_hand():
-    with pytest.raises(ValueError, match="give flow_climb before it"):
-        sensors.make_env(obs_extras=["flow", "climb_sum"])
-    e = sensors.make_env(obs_extras=["flow", "flow_climb", "climb_sum"])
-    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0, 0, 0.5], "angvel": [0, 0, 0]})
-    keep, total = math.exp(-e.dt / sensors.HOLD_TIME), 0.0
-    for _ in range(60):                                    # climbing at first, then falling back
-        total = keep * total + e.dt * obs[-2]              # m s: the sum of the climb it reports
-        assert obs[-1] == pytest.approx(total, abs=1e-12)
-        obs = e.step(np.full(4, quadenv.HOVER_COMMAND - 0.02))[0]
-    assert total > 0.05
-
-
-def test_way_sum_is_the_way_summed_and_leaking_over_hold_time_by_hand():
-    with pytest.raises(ValueError, match="give flow_position before it"):
-        sensors.make_env(obs_extras=["flow", "flow_velocity", "way_sum"])
-    e = sensors.make_env(obs_extras=["flow", "flow_velocity", "flow_position", "way_sum"])
-    obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0, 0], "angvel": [0, 0, 0], "quat": LEVEL})
-    keep, total = math.exp(-e.dt / sensors.HOLD_TIME), np.zeros(2)
-    for _ in range(60):                                    # heading 0 throughout: its frame is the world's
-        total = keep * total + e.dt * obs[-4:-2]           # m s: the sum of the way it reports
-        assert obs[-2:] == pytest.approx(total, abs=1e-9)
-        obs = e.step(np.full(4, quadenv.HOVER_COMMAND))[0]
-    assert total[0] > 0.05
-
-
-def test_the_oracle_block_is_the_true_velocity_way_and_climb_in_the_flow_blocks_frames():
-    e = sensors.make_env(obs_extras=["oracle_hold"])
-    obs, _ = e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0], "vel": [0.5, 0.0, 0.2], "angvel": [0, 0, 0],
-                                      "quat": quat_from_euler(0, 0, math.pi / 2)})   # body +x is world +y
-    assert obs[-5:] == pytest.approx([0.0, -0.5, 0.0, 0.0, 0.0], abs=1e-9)    # v (body), way, climb
-    for _ in range(40):
-        obs = e.step(np.full(4, quadenv.HOVER_COMMAND))[0]
-    R, (x, y, z), v = e.data.xmat[e.model.body("quad").id].reshape(3, 3), e.data.qpos[:3], e.data.qvel[:3]
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    way = [math.cos(yaw) * (x - 1) + math.sin(yaw) * (y - 2), -math.sin(yaw) * (x - 1) + math.cos(yaw) * (y - 2)]
-    assert obs[-5:] == pytest.approx([*(R.T @ v)[:2], *way, z - 3.0], abs=1e-9)
-    assert abs(way[1]) > 0.1                               # it has moved: -0.5 m/s along body y
-
-
-def test_pd_hold_walls_keeps_off_a_wall_its_rangefinders_see_and_pd_hold_does_not():
-    import stress
-    e, x = sensors.make_env(**stress.HOLDS["pd-hold-walls"]), {}
-    for walls in (False, True):                            # still, 1.2 m from the +x wall's ray
-        obs, info = e.reset(seed=0, options={"pos": [3.2, 0.0, 3.0], "vel": [0, 0, 0], "angvel": [0, 0, 0],
-                                             "quat": LEVEL})
-        act = residual.HoldPD(e.dt, walls)
+def test_the_hold_keeps_off_a_wall_its_rangefinders_see_and_without_its_push_does_not(monkeypatch):
+    from real_room import stress
+    e, x = evaluate.make_env(**stress.HOLD_ENV), {}
+    for gain in (0.0, pd.HOLD_PD["wall_gain"]):            # still, 1.2 m from the +x wall's ray
+        monkeypatch.setitem(pd.HOLD_PD, "wall_gain", gain)
+        obs, info = e.reset(seed=0, options={"pos": [3.2, 0.0, 3.0], **STILL, "quat": LEVEL})
+        act = pd.hold_pd(e)
         for _ in range(300):
             obs, _, crashed, _, info = e.step(act(obs))
             assert not crashed
-        x[walls] = info["pos"][0]
-    assert abs(x[False] - 3.2) < 0.1 and x[True] < 3.2 - 0.3, x
+        x[gain] = info["pos"][0]
+    assert abs(x[0.0] - 3.2) < 0.1 and x[4.0] < 3.2 - 0.3, x
 
 
-@pytest.mark.parametrize("name", ["pd-hold", "pd-hold-bias", "pd-hold-truth", "pd-hold-walls"])
-def test_pd_hold_flies_back_to_its_start_by_the_flow_deck_alone(name):
-    import stress
-    e = sensors.make_env(**stress.HOLDS[name])
+def test_the_hold_flies_back_to_its_start_by_the_flow_deck_alone():
+    from real_room import stress
+    e = evaluate.make_env(**stress.HOLD_ENV)
     obs, info = e.reset(seed=0, options={"pos": [0.0, 0.0, 2.0], "vel": [0.6, -0.4, 0.0],
                                          "angvel": [0, 0, 0], "quat": quat_from_euler(0, 0, 0.7)})
-    start, act, farthest = info["pos"], residual.HoldPD(e.dt, name in stress.WALLS), 0.0
+    start, act, farthest = info["pos"], pd.hold_pd(e), 0.0
     for _ in range(800):                                   # 8 s, pushed off at 0.7 m/s
         obs, _, crashed, _, info = e.step(act(obs))
         farthest = max(farthest, float(np.linalg.norm(info["pos"] - start)))
@@ -2619,64 +2610,50 @@ def test_pd_hold_flies_back_to_its_start_by_the_flow_deck_alone(name):
     assert farthest > 0.2 and back < 0.7 * farthest and np.linalg.norm(info["vel"]) < 0.1, (farthest, back)
 
 
-RESIDUAL_EXTRAS = ["prev_action", "range_delta", "range_rate", "flow", "unbiased_flow", *residual.HOLD_INPUTS]
+RESIDUAL_EXTRAS = ["prev_action", "range_delta", "range_rate", "flow", *pd.HOLD_INPUTS]
 
 
 def residual_env(scale=0.5, obs_extras=RESIDUAL_EXTRAS, **kw):
-    return sensors.make_env(action="hover", action_repeat=2, obs_extras=obs_extras, residual=scale, **kw)
+    return evaluate.make_env(action="hover", action_repeat=2, obs_extras=obs_extras, residual=scale, **kw)
 
 
 def test_a_residual_of_zero_flies_as_hold_pd_does_and_a_residual_adds_scale_times_a_to_u():
-    e, alone = residual_env(0.5), sensors.make_env(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS)
-    assert isinstance(e, residual.ResidualEnv) and e.kwargs() == dict(alone.kwargs(), residual=0.5, residual_weight=0,
-                                                                     residual_pd="pd-hold-walls")
+    e, alone = residual_env(0.5), evaluate.make_env(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS)
+    assert isinstance(e, residual.ResidualEnv) and e.kwargs() == dict(alone.kwargs(), residual=0.5)
     assert list(e.action_space.low) == [-1] * 4 and e.obs_dim == alone.obs_dim and e.dt == alone.dt == 0.02
     start = {"pos": [1.0, -0.5, 2.5], "vel": [0.5, 0.2, 0.0], "angvel": [0, 0, 0.3], "quat": LEVEL}
     obs, _ = e.reset(seed=4, options=start)
     obs_alone, _ = alone.reset(seed=4, options=start)
-    pd = residual.HoldPD(alone.dt, walls=True)
+    hold = pd.hold_pd(alone)
     for _ in range(200):                                   # 4 s: the PD alone, by hand
-        u = np.clip((pd(obs_alone) - quadenv.HOVER_COMMAND) / alone.authority, -1, 1)
+        u = np.clip((hold(obs_alone) - quadenv.HOVER_COMMAND) / alone.authority, -1, 1)
         obs_alone, r_alone, *_ = alone.step(u)
         obs, r, *_ = e.step(np.zeros(4))
         assert np.array_equal(obs, obs_alone) and r == r_alone
     a = np.array([1.0, -1.0, 0.2, 0.0])
-    u_pd = (residual.HoldPD(e.dt, walls=True)(obs) - quadenv.HOVER_COMMAND) / e.authority   # a fresh PD's
+    u_pd = (pd.hold_pd(e)(obs) - quadenv.HOVER_COMMAND) / e.authority   # a fresh PD's
     e.pd.reset()
     assert e.command(a) == pytest.approx(np.clip(u_pd + 0.5 * a, -1, 1))
     assert np.array_equal(e.command(np.full(4, 50.0)), np.ones(4))   # u stays in [-1, 1]
 
 
-def test_the_residual_term_is_minus_its_weight_times_the_correction_squared():
-    start = {"pos": [0.0, 0.0, 3.0], "vel": [0, 0, 0], "angvel": [0, 0, 0], "quat": LEVEL}
-    a, rewards = np.array([0.5, -0.2, 0.0, 0.1]), {}
-    for weight in (0.0, 0.3):
-        e = residual_env(0.5, reward="improved", residual_weight=weight)
-        e.reset(seed=1, options=start)
-        _, rewards[weight], _, _, info = e.step(a)
-        assert info["reward_terms"]["residual"] == pytest.approx(-weight * 0.30)   # |a|^2 = 0.25 + 0.04 + 0.01
-        assert list(info["reward_terms"]) == e.reward_term_names()
-    assert rewards[0.3] == pytest.approx(rewards[0.0] - 0.3 * 0.30)
-
-
-def test_pd_hold_sighted_leaves_out_the_decks_stale_velocity_and_way_while_it_is_blind():
-    import stress
-    e = sensors.make_env(**stress.HOLDS["pd-hold-sighted"])
-    at = residual.flow_valid_at(e)
+def test_the_hold_leaves_out_the_decks_stale_velocity_and_way_while_it_is_blind():
+    from real_room import stress
+    e = evaluate.make_env(**stress.HOLD_ENV)
+    at = pd.flow_valid_at(e)
     for z, valid in ((2.0, 1.0), (4.5, 0.0)):                        # the ranger reads up to 4 m
-        obs, _ = e.reset(seed=0, options={"pos": [0.0, 0.0, z], "vel": [0, 0, 0], "angvel": [0, 0, 0],
-                                          "quat": LEVEL})
+        obs, _ = e.reset(seed=0, options={"pos": [0.0, 0.0, z], **STILL, "quat": LEVEL})
         obs, *_ = e.step(np.full(4, quadenv.HOVER_COMMAND))
         assert obs[at] == valid and obs[at - 3:at + 1].tolist() == e.sensors.seen
     obs = obs.copy()
     obs[-5:-1] = [0.8, -0.3, 1.5, 0.7]                                 # a held velocity and way
     level = obs.copy()
     level[-5:-1] = 0.0
-    sighted = residual.base_pd("pd-hold-sighted", e)
-    assert np.array_equal(sighted(obs), residual.HoldPD(e.dt, walls=True)(level))          # blind
-    assert not np.array_equal(residual.base_pd("pd-hold-walls", e)(obs), residual.HoldPD(e.dt, walls=True)(level))
-    obs[at] = 1.0                                                      # seeing: the same as pd-hold-walls
-    assert np.array_equal(residual.base_pd("pd-hold-sighted", e)(obs), residual.HoldPD(e.dt, walls=True)(obs))
+    seeing = level.copy()
+    seeing[at] = 1.0
+    assert np.array_equal(pd.hold_pd(e)(obs), pd.hold_pd(e)(seeing))  # blind: as if it saw no motion
+    obs[at] = 1.0                                                      # seeing: it acts on them
+    assert not np.array_equal(pd.hold_pd(e)(obs), pd.hold_pd(e)(seeing))
 
 
 def test_a_residual_episode_saved_mid_flight_continues_bit_for_bit_after_restoring():
@@ -2693,25 +2670,21 @@ def test_a_residual_episode_saved_mid_flight_continues_bit_for_bit_after_restori
     assert all(np.array_equal(other.step(a)[0], s) for a, s in zip(actions, straight))
 
 
-def test_a_residual_run_trains_logs_its_term_and_resumes(tmp_path):
-    out, flags = str(tmp_path / "r"), ["--preset", "robust", "--obs-extras", ",".join(RESIDUAL_EXTRAS),
-                                       "--residual", "0.5", "--residual-weight", "0.1", "--warmup", "0",
-                                       "--eval-every", "0"] + TINY
+def test_a_residual_run_trains_and_resumes(tmp_path):
+    out, flags = str(tmp_path / "r"), ["--preset", "robust", "--warmup", "0", "--eval-every", "0"] + TINY
     assert train.main(["--episodes", "2", "--out", out] + flags) == 0
     assert train.main(["--resume", out, "--episodes", "3"]) == 0
-    rows = read_log(out)
-    assert len(rows) == 3 and all(float(row["r_residual"]) < 0 for row in rows)
-    assert dd.DDPG.load(os.path.join(out, "checkpoint.npz")).env_kwargs["residual_weight"] == 0.1
+    assert len(read_log(out)) == 3
+    assert dd.DDPG.load(os.path.join(out, "checkpoint.npz")).env_kwargs["residual"] == train.ROBUST["residual"]
 
 
 def test_a_residual_on_an_environment_hold_pd_cannot_fly_is_refused_in_one_line(tmp_path):
     with pytest.raises(ValueError, match="needs --action hover"):
-        sensors.make_env(action="hover", obs_extras=["flow", "flow_velocity", "flow_position", "flow_climb"],
-                         residual=0.5)   # no unbiased flow: the PD would fly on the gyro's bias
+        evaluate.make_env(action="hover", obs_extras=["prev_action", "flow", "flow_velocity"], residual=0.5)
     with pytest.raises(ValueError, match="needs --action hover"):
-        sensors.make_env(obs_extras=RESIDUAL_EXTRAS, residual=0.5)   # rotor commands, not u
-    p = subprocess.run([sys.executable, os.path.join(HERE, "train.py"), "--preset", "robust", "--residual", "0.5",
-                        "--out", str(tmp_path / "run")], capture_output=True, text=True)
+        evaluate.make_env(obs_extras=RESIDUAL_EXTRAS, residual=0.5)   # rotor commands, not u
+    p = subprocess.run([sys.executable, os.path.join(HERE, "train.py"), "--preset", "robust", "--obs-extras",
+                        "prev_action,range_delta", "--out", str(tmp_path / "run")], capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "argument --residual: needs" in p.stderr
     assert not (tmp_path / "run").exists()
 
@@ -2725,8 +2698,8 @@ def test_flow_velocity_solves_the_flow_reading_for_the_velocity_by_hand():
 
 def test_the_flow_velocity_block_is_the_flow_block_solved_for_v_low_passed_and_held_while_blind():
     with pytest.raises(ValueError, match="give flow before it"):
-        sensors.make_env(obs_extras=["flow_velocity", "flow"])
-    e = sensors.make_env(obs_extras=["flow", "flow_velocity"])
+        evaluate.make_env(obs_extras=["flow_velocity", "flow"])
+    e = evaluate.make_env(obs_extras=["flow", "flow_velocity"])
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0.0, 0.0], "angvel": [0, 0, 0]})
     keep, before = math.exp(-e.dt / sensors.RANGE_RATE_TIME), [0.0, 0.0]
     for _ in range(5):                                   # block = keep block' + (1 - keep) v(flow block)
@@ -2748,8 +2721,8 @@ def test_flow_position_turns_the_body_velocity_into_the_world_and_back_to_the_he
 
 def test_the_flow_position_block_integrates_the_flow_velocity_block_and_only_leaks_while_blind():
     with pytest.raises(ValueError, match="give flow_velocity before it"):
-        sensors.make_env(obs_extras=["flow", "flow_position"])
-    e = sensors.make_env(obs_extras=["flow", "flow_velocity", "flow_position"])
+        evaluate.make_env(obs_extras=["flow", "flow_position"])
+    e = evaluate.make_env(obs_extras=["flow", "flow_velocity", "flow_position"])
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0.3, 0.0], "angvel": [0, 0, 0.2]})
     keep, pos = math.exp(-e.dt / sensors.HOLD_TIME), [0.0, 0.0]
     for _ in range(6):                       # world pos = keep pos' + dt R v(flow_velocity block)
@@ -2766,8 +2739,8 @@ def test_the_flow_position_block_integrates_the_flow_velocity_block_and_only_lea
 
 def test_the_flow_climb_block_is_the_decks_height_above_the_floor_less_its_first_and_held_while_blind():
     with pytest.raises(ValueError, match="give flow before it"):
-        sensors.make_env(obs_extras=["flow_climb"])
-    e = sensors.make_env(obs_extras=["flow", "flow_climb"])
+        evaluate.make_env(obs_extras=["flow_climb"])
+    e = evaluate.make_env(obs_extras=["flow", "flow_climb"])
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0, 0, 0.5], "angvel": [0.3, 0, 0]})
     first = obs[-3] * obs[8]                           # its first reading's height, made vertical by R_22
     for _ in range(8):
@@ -2787,76 +2760,53 @@ def test_body_rate_is_the_turn_between_two_attitudes_in_the_body_frame_by_hand()
     assert sensors.body_rate(level.ravel().tolist(), R1, dt) == pytest.approx([0, 0, math.sin(turn) / dt], abs=1e-12)
 
 
-def test_the_gyro_bias_block_finds_a_known_bias_and_the_flow_velocity_block_leaves_it_out():
-    with pytest.raises(ValueError, match="give gyro_bias before it"):
-        sensors.make_env(obs_extras=["flow", "flow_velocity", "gyro_bias"])
-    e = sensors.make_env(obs_extras=["flow", "gyro_bias", "flow_velocity"], world=quadworld.World({"noise": 1.0}))
+def test_the_flow_velocity_block_finds_a_known_gyro_bias_and_leaves_it_out():
+    e = evaluate.make_env(obs_extras=["flow", "flow_velocity"], world=quadworld.World({"noise": 1.0}))
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0, 0], "angvel": [0, 0, 0]})
     bias = [0.05, -0.03, 0.02]                           # rad/s, each gyro axis reads this much too high
     e.world.episode["gyro_bias"], e.world.episode["acc_bias"] = np.array(bias), np.zeros(3)
     keep, v = math.exp(-e.dt / sensors.BIAS_TIME), math.exp(-e.dt / sensors.RANGE_RATE_TIME)
-    held, turns = [0.0, 0.0], [np.array(obs[:9])]
+    held, turns = [0.0, 0.0, 0.0], [np.array(obs[:9])]
     for n in range(1, 51):
-        obs = e.step(np.full(4, 0.34))[0]
+        before, obs = list(obs[-2:]), e.step(np.full(4, 0.34))[0]
         turns.append(np.array(obs[:9]))
-        gyro, flow = list(obs[12:15]), list(obs[-9:-5])
-        want = [keep * h + (1 - keep) * (g - w) for h, g, w in zip(held, gyro, sensors.body_rate(
-            turns[-2].tolist(), turns[-1].tolist(), e.dt))] if n > 1 else [0.0, 0.0, 0.0]
-        if n > 1:                                        # each decision: keep block' + (1 - keep) (gyro - R's turn)
-            assert list(obs[-5:-2]) == pytest.approx(want, abs=1e-12)
-        held = list(obs[-5:-2])
-    assert held == pytest.approx([b * (1 - keep ** 49) for b in bias], abs=0.004)   # 49 turns seen, at rest
-    assert e.obs_dim == 29 + 4 + 3 + 2 and flow[3] == 1.0
-    before, obs = list(obs[-2:]), e.step(np.full(4, 0.34))[0]   # the velocity: the flow solved with the
-    unbiased = [g - b for g, b in zip(obs[12:15], obs[-5:-2])]   # gyro less the bias found
-    want = [v * x + (1 - v) * y for x, y in zip(before, sensors.flow_velocity(list(obs[-9:-5]), unbiased))]
-    assert list(obs[-2:]) == pytest.approx(want, abs=1e-12)
-    assert list(obs[-2:]) != pytest.approx([v * x + (1 - v) * y for x, y in zip(
-        before, sensors.flow_velocity(list(obs[-9:-5]), list(obs[12:15])))], abs=1e-4)   # not the raw gyro's
-
-
-def test_unbiased_flow_is_gyro_bias_without_its_three_inputs():
-    seen = []
-    for marker in ("gyro_bias", "unbiased_flow"):
-        e = sensors.make_env(obs_extras=["flow", marker, "flow_velocity", "flow_position"],
-                             world=quadworld.World({"noise": 3.0}))
-        obs, flights = e.reset(seed=4)[0], []
-        for _ in range(60):
-            flights.append(obs)
-            obs = e.step(np.full(4, 0.34))[0]
-        seen.append(np.array(flights))
-    with_bias, without = seen
-    assert without.shape[1] == with_bias.shape[1] - 3
-    assert np.array_equal(np.delete(with_bias, [33, 34, 35], axis=1), without)
+        gyro, flow = list(obs[12:15]), list(obs[-6:-2])
+        held = [keep * h + (1 - keep) * (g - w) for h, g, w in zip(held, gyro, sensors.body_rate(
+            turns[-2].tolist(), turns[-1].tolist(), e.dt))]   # each decision: keep b' + (1 - keep) (gyro - turn)
+        assert e.sensors.bias == pytest.approx(held, abs=1e-12)
+        unbiased = [g - b for g, b in zip(gyro, held)]   # the velocity: the flow solved with the gyro less it
+        want = [v * x + (1 - v) * y for x, y in zip(before, sensors.flow_velocity(flow, unbiased))]
+        assert list(obs[-2:]) == pytest.approx(want, abs=1e-12) and flow[3] == 1.0
+    assert held == pytest.approx([b * (1 - keep ** 50) for b in bias], abs=0.004)   # 50 turns seen, at rest
+    raw = [v * x + (1 - v) * y for x, y in zip(before, sensors.flow_velocity(flow, gyro))]
+    assert list(obs[-2:]) != pytest.approx(raw, abs=1e-4)                # not the raw gyro's
 
 
 def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
-    def env(hold=(0.0, 0.0)):
-        e = QuadEnv(reward="improved", world=quadworld.World({}, *hold))
+    def env(hold=0.0):
+        e = QuadEnv(reward="improved", world=quadworld.World({}, hold))
         e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0]})
         return e
-    base, held = env(), env((0.1, 0.0))
+    base, held = env(), env(0.1)
     paper, z = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0), [0.0] * 4
     near = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
-    far = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([4.0, 2.0, 1.0]))
+    far = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([4.0, 2.0, 3.0]))
     assert near["hold"] == pytest.approx(-0.1 * 0.25) and far["hold"] == pytest.approx(-0.1 * 4.0)   # 0.5 m; 3 m, capped
     plain = base.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
     assert "hold" not in plain and {k: x for k, x in near.items() if k != "hold"} == plain
     assert held.reward_term_names() == base.reward_term_names() + ["hold"]
-    both = env((0.1, 0.5))
-    up = both.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.2]))
-    assert up["hold"] == pytest.approx(-0.1 * 0.25 - 0.5 * 0.04)       # 0.5 m over the floor, 0.2 m up
-    low = both.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.0, 2.0, 0.5]))
-    assert low["hold"] == pytest.approx(-0.5 * 4.0)                     # 2.5 m down, capped
-    for bad in ((-0.1, 0.0), (0.0, -1.0)):
-        with pytest.raises(ValueError, match="hold_height_weight must be >= 0"):
-            quadworld.World({}, *bad)
+    up = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.2]))
+    assert up["hold"] == pytest.approx(-0.1 * 0.25 - 0.1 * 0.04)       # 0.5 m over the floor, 0.2 m up
+    low = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.0, 2.0, 0.5]))
+    assert low["hold"] == pytest.approx(-0.1 * 4.0)                     # 2.5 m down, capped
+    with pytest.raises(ValueError, match="hold_weight must be >= 0"):
+        quadworld.World({}, -0.1)
 
 
 def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys, monkeypatch):
-    import export
+    from tools import export
     monkeypatch.delitem(export.MEMORY_BLOCKS, "flow_velocity")     # as if it had no C version
-    e = sensors.make_env(obs_extras=["flow", "flow_velocity"])
+    e = evaluate.make_env(obs_extras=["flow", "flow_velocity"])
     agent = DDPG(e.obs_dim, e.act_dim, hidden=[4])
     agent.env_kwargs = e.kwargs()
     agent.save(str(tmp_path / "fv.npz"))
@@ -2885,7 +2835,7 @@ def c_hold(library):
 def residual_export(e, folder):
     """A residual policy of environment e (an untrained actor), saved, exported by export.py's
     command line into folder/c and compiled: the library's path."""
-    import export
+    from tools import export
     agent = DDPG(e.obs_dim, e.act_dim, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0,
                  obs_scale=e.obs_scale())
     agent.env_kwargs = e.kwargs()
@@ -2919,31 +2869,28 @@ def residual_flights(e, rng, decisions=200):
     return flights
 
 
-@pytest.mark.parametrize("marker", sensors.BIASED)
-def test_quad_memory_in_c_builds_the_gyro_bias_blocks_as_env_py_does_over_real_flights(tmp_path, marker):
+def test_quad_memory_in_c_builds_the_unbiased_flow_velocity_as_env_py_does_over_real_flights(tmp_path):
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    extras = [marker if x == "unbiased_flow" else x for x in RESIDUAL_EXTRAS]   # gyro_bias: the estimate seen
-    e = residual_env(0.5, obs_extras=extras, world=quadworld.World({"noise": 3.0}))   # the gyro reads a bias
+    e = residual_env(0.5, world=quadworld.World({"noise": 3.0}))   # the gyro reads a bias
     reset, observe = c_memory(residual_export(e, tmp_path), e)
     for seen, _, rotors in residual_flights(e, np.random.default_rng(1)):
         reset()                                   # a residual policy's prev_action: the rotor commands sent
         built = [observe(seen[0], None)] + [observe(o, r) for o, r in zip(seen[1:], rotors)]
         gap = np.abs(np.array(built) - seen).max(axis=0)                               # (S,)
-        assert gap.max() < 1e-5, f"{marker}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
+        assert gap.max() < 1e-5, f"input {gap.argmax()} is {gap.max():.2g} away from env.py"
         assert len(seen) > 100
     assert np.abs(e.sensors.bias).max() > 0.02        # a bias found, which flow_velocity leaves out
 
 
-@pytest.mark.parametrize("base", residual.BASES)
-def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_flights(tmp_path, base):
+def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_flights(tmp_path):
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    e = residual_env(0.5, residual_pd=base)          # no world: no latency, no motor lag
+    e = residual_env(0.5)                            # no world: no latency, no motor lag
     library = residual_export(e, tmp_path)
     (reset, command), (reset_chain, chain) = c_hold(library), c_hold(library)
     reset_memory, observe = c_memory(library, e)
-    gaps, chained, blind, clipped, at = [], [], 0, 0, residual.flow_valid_at(e)
+    gaps, chained, blind, clipped, at = [], [], 0, 0, pd.flow_valid_at(e)
     for seen, sent, rotors in residual_flights(e, np.random.default_rng(2)):
         reset(), reset_chain(), reset_memory()
         prev = None
@@ -2951,40 +2898,13 @@ def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_fligh
             gaps.append(np.abs(command(obs, a) - rotor).max())     # on env.py's observation, as float
             prev = chain(observe(obs, prev), a)                    # the whole controller in C: memory, hold
             chained.append(np.abs(prev - rotor).max())
-        blind += int(np.sum(seen[:, at] == 0.0))                   # pd-hold-sighted's own branch
+        blind += int(np.sum(seen[:, at] == 0.0))                   # the hold's blind branch
         clipped += int(np.sum(np.isclose(np.abs(rotors - quadenv.HOVER_COMMAND), e.authority, rtol=0, atol=1e-12)))
     assert len(gaps) >= 300 and blind > 0 and clipped > 0, (len(gaps), blind, clipped)
     # float32 against float64: the PD's climb rate is a difference over one decision, which
     # magnifies the rounding of its inputs; both stay well under the bound
-    assert max(gaps) < 1e-5, f"{base}: quad_hold_command is {max(gaps):.2g} away from ResidualEnv's rotors"
-    assert max(chained) < 1e-5, f"{base}: memory and hold in C are {max(chained):.2g} away from ResidualEnv's"
-
-
-def test_velocity_weight_scales_the_improved_rewards_velocity_penalty_only():
-    v = [1.0, 2.0, 2.0]                                                # |v|^2 = 9
-    base, heavy = QuadEnv(reward="improved"), QuadEnv(reward="improved", velocity_weight=1.0)
-    paper = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0)
-    t0 = base.reward_terms(paper, False, v, [0, 0, 0], [0.0] * 4, [0.0] * 4)
-    t1 = heavy.reward_terms(paper, False, v, [0, 0, 0], [0.0] * 4, [0.0] * 4)
-    assert t0["linear_velocity"] == pytest.approx(-0.9) and t1["linear_velocity"] == pytest.approx(-9.0)
-    assert {k: x for k, x in t0.items() if k != "linear_velocity"} == {k: x for k, x in t1.items() if k != "linear_velocity"}
-    assert QuadEnv(**heavy.kwargs()).weights == heavy.weights and base.weights == quadenv.IMPROVED_WEIGHTS
-    with pytest.raises(ValueError, match="velocity_weight"):
-        QuadEnv(velocity_weight=-1.0)
-
-
-def test_action_weight_scales_the_improved_rewards_action_size_penalty_only():
-    u = [0.5, -0.5, 0.5, 0.5]                                          # |u|^2 = 1
-    base, free = QuadEnv(reward="improved"), QuadEnv(reward="improved", action_weight=0.0)
-    paper = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0)
-    t0 = base.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], u, [0.0] * 4)
-    t1 = free.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], u, [0.0] * 4)
-    assert t0["action"] == pytest.approx(-0.05) and t1["action"] == 0.0    # by hand: 0.05 x 1
-    assert t0["action_change"] == t1["action_change"] == pytest.approx(-0.1)   # 0.1 x |u - 0|^2
-    assert {k: x for k, x in t0.items() if k != "action"} == {k: x for k, x in t1.items() if k != "action"}
-    assert QuadEnv(**free.kwargs()).weights == free.weights
-    with pytest.raises(ValueError, match="action_weight"):
-        QuadEnv(action_weight=-0.1)
+    assert max(gaps) < 1e-5, f"quad_hold_command is {max(gaps):.2g} away from ResidualEnv's rotors"
+    assert max(chained) < 1e-5, f"memory and hold in C are {max(chained):.2g} away from ResidualEnv's"
 
 
 @pytest.mark.parametrize("z, vel, euler", [(0.05, [0, 0, 0], 0), (4.2, [0, 0, 0], 0), (1.0, [8.0, 0, 0], 0),
@@ -3046,11 +2966,7 @@ def test_walls_move_with_the_room_and_leaving_it_is_a_crash():
 
 def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_after_a_resume():
     def make():
-        return sensors.make_env(reward="improved", action="hover", action_repeat=2, hover_authority=0.25,
-                                obs_extras=["prev_action", "range_delta", "range_rate", "flow", "gyro_bias",
-                                            "flow_velocity", "flow_position", "flow_climb", "climb_sum",
-                                            "way_sum", "oracle_hold"],
-                                world=quadworld.World(quadworld.WORLDS["real-room"], 0.1, 0.1))
+        return train.make_env(dict(train.ROBUST, residual=0.0))   # the robust preset's inputs, world and hold
     e, rng = make(), np.random.default_rng(1)
     e.reset(seed=7)
     for _ in range(20):
@@ -3064,3 +2980,4 @@ def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_afte
     assert f.half_width == e.half_width and f.world.episode["pillars"] == e.world.episode["pillars"]
     again = [f.step(a)[:2] for a in actions]               # observations and rewards (hold's start)
     assert all(np.array_equal(x, y) and r == q for (x, r), (y, q) in zip(first, again))
+

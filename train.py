@@ -5,29 +5,25 @@ train(), the loop of III.B. The run folder's machinery (config, log, checkpoints
 signals, progress) lives in runs.py; train() calls it by name.
 Ctrl-C keeps what was learned: python train.py --resume DIR continues bit for bit.
 """
-import os
-
-import kernels
-
-kernels.pin()   # before numpy loads: one BLAS thread, the same float kernels on any x86 machine
+import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
 
 import argparse
+import os
 import sys
 
 import numpy as np
 
 import ddpg_numpy as dd
-import runs
 
 if __name__ == "__main__":
     runs.import_mujoco_or_exit("train.py")      # a bad MUJOCO_GL: one line, before any work
 import env as quadenv
 import evaluate
-import residual               # --residual's hand-written controller
-import sensors                # the robust preset's extra inputs
-import world as quadworld     # the robust preset's world that varies
+from controllers import pd               # --residual's hand-written hold
+from real_room import sensors            # the robust preset's extra inputs
+from real_room import world as quadworld  # the robust preset's world that varies
 
-EXTRAS = quadenv.OBS_EXTRAS + sensors.NAMES   # every --obs-extras block: env.py's, then sensors.py's
+EXTRAS = quadenv.OBS_EXTRAS + sensors.NAMES   # every --obs-extras block: env.py's, then the real room's
 
 # ---- every setting of a run: name: (paper, improved, help). The paper column is the
 # paper's MDP and agent (IV.A, IV.B, Table I, the authors' code); the improved column goes
@@ -44,24 +40,14 @@ SETTINGS = {
     "action": ("rotor", "hover", "rotor: commands in [0, 1] (IV.A); hover: u in [-1, 1] around 0.34"),
     "hover_authority": (quadenv.HOVER_AUTHORITY, quadenv.HOVER_AUTHORITY,
                         "action hover: rotor = 0.34 + authority u"),
-    "velocity_weight": (quadenv.IMPROVED_WEIGHTS["linear_velocity"],) * 2
-                       + ("reward improved: the weight of its |v|^2 penalty per decision (V.C)",),
-    "action_weight": (quadenv.IMPROVED_WEIGHTS["action"],) * 2
-                     + ("reward improved: the weight of its |u|^2 penalty per decision (stay near hover)",),
     "hold_weight": (0.0, 0.0, "reward improved: the weight of its hold term, min(|p - p_start|^2, 4 m^2) "
-                              "over the floor per decision (0: none)"),
-    "hold_height_weight": (0.0, 0.0, "reward improved: the same for the height, min((z - z_start)^2, "
-                                     "4 m^2) (0: none)"),
+                              "over the floor and min((z - z_start)^2, 4 m^2) in height, per decision (0: none)"),
     "obs_extras": ("", "prev_action,range_delta",
                    f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
-    "residual": (0.0, 0.0, "the agent's action corrects a hand-written controller's (residual.py: HoldPD) "
-                           "by up to this much of u on each rotor (0: the agent flies alone)"),
-    "residual_pd": ("pd-hold-walls", "pd-hold-walls", "with --residual: the PD it corrects, stress.py's "
-                                                      "pd-hold-walls or pd-hold-sighted (residual.py: base_pd)"),
-    "residual_weight": (0.0, 0.0, "with --residual: the weight of the reward's -|a|^2 per decision on the "
-                                  "correction a (0: none)"),
-    "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from (world.WORLDS): "
-                                    "nominal (the paper's) or one that varies"),
+    "residual": (0.0, 0.0, "the agent's action corrects the flow deck's hand-written hold "
+                           "(controllers/pd.py: HoldPD) by up to this much of u on each rotor (0: the agent flies alone)"),
+    "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from "
+                                    "(real_room/world.py: WORLDS): nominal (the paper's) or real-room"),
     # the agent, Table I, Fig. 4, 5
     "actor_out": ("clip", "tanh", "actor output: clip (linear, clipped: Fig. 4), tanh or sigmoid"),
     "hidden": (",".join(map(str, dd.HIDDEN)),) * 2 + ("hidden layer sizes (Table I)",),
@@ -80,13 +66,9 @@ SETTINGS = {
     "warmup": (0, 5000, "steps of uniformly random actions before the first update"),
     "curriculum": (0, 300, "episodes over which starts move from Table III to Table II"),
     "world_ramp": (0, 0, "episodes over which the world's ranges widen from nominal to full"),
-    "actor_delay": (0, 0, "decisions before the actor's first step: until then the critic learns alone "
-                          "the value of what the actor does at its start (a residual's burn-in; 0: none)"),
     "update_every": (1, 2, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
     "eval_starts": (10, 10, "Table III starts of each validation (seeds 50000 on)"),
-    "eval_world_starts": (0, 0, "starts of each validation in a world that varies, the same seeds on "
-                                "(0: as many as --eval-starts)"),
     "confirm_starts": (0, 30, "a policy that passes its validation and would be kept flies this many "
                               "more Table III starts and wall starts (seeds 60000 on), and is kept as "
                               "passing only if it passes them too (0: no confirmation)"),
@@ -105,25 +87,28 @@ SETTINGS = {
 }
 RUN_CONTROL = ("episodes", "max_minutes", "decisions", "checkpoint_every", "report_every", "stop_after")
 CHOICES = {"reward": quadenv.REWARDS, "layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
-           "world": tuple(quadworld.WORLDS), "residual_pd": residual.BASES,
-           "actor_out": ("clip", "tanh", "sigmoid"), "dtype": ("float32", "float64")}
+           "world": tuple(quadworld.WORLDS), "actor_out": ("clip", "tanh", "sigmoid"),
+           "dtype": ("float32", "float64")}
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
 IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
-# robust flight in a real room: the improved preset in a world that varies (world.py)
-ROBUST = dict(IMPROVED, world="real-room-together",   # wind, gusts, mass, thrust, lag, noise, latency,
-                                           # pillars, rooms; in half the episodes mild or severe together
+# robust flight in a real room: the flow deck's hand-written hold (controllers/pd.py: HoldPD) flies,
+# and the agent learns a correction on its command of up to 0.15 of u (real_room/residual.py), in
+# the improved preset's MDP in a world that varies (real_room/world.py)
+ROBUST = dict(IMPROVED, world="real-room",  # wind, gusts, mass, thrust, lag, noise, latency, pillars,
+                                           # rooms; in half the episodes all mild or all severe together
               world_ramp=1000,             # nominal at first, the full ranges from episode 1000
               hover_authority=0.34,        # the rotors' whole range, 0 to 0.68: a 25 % heavier drone with
-                                           # weak rotors hovers at 0.47 (robust-authority-0.25: 0.25)
+                                           # weak rotors hovers at 0.47
               obs_extras="prev_action,range_delta,range_rate,flow,flow_velocity,flow_position,flow_climb",
                                            # a smoothed range rate; the flow deck, the velocity it gives,
-                                           # the way and the climb since the start
-              hold_weight=0.1, hold_height_weight=0.1,   # stay where you were put (world.py: hold_penalty)
-              episodes=1500,               # what 15 minutes reached before the hold term
+                                           # the way and the climb since the start (what the hold reads)
+              residual=0.15,               # the correction's cap: 0.5 costs the hardest rows (RESULTS.md)
+              hold_weight=0.1,             # stay where you were put (real_room/world.py: hold_penalty)
+              episodes=1500,               # the whole ramp and more (13 min on one core); the best kept
               actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
-              batch_size=256,              # twice the rows per update (robust-batch-128: 128)
-              confirm_wall_share=evaluate.WALL_SHARE,   # the bar's 27 of 30, as its experiments ran
-              stop_after=0, max_minutes=15.0)   # the whole ramp and more: 15 minutes, the best kept
+              batch_size=256,              # twice the rows per update
+              confirm_wall_share=evaluate.WALL_SHARE,   # the bar's 27 of 30
+              stop_after=0)
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
 CONFIRM_SEED = 60_000      # confirmation start i uses seed 60000 + i: nor validation's
@@ -139,7 +124,7 @@ def train(cfg, agent, env, run):
         run.check_transition(s2, r)                       # never store a non-finite transition
         agent.remember(s, a, r, s2, terminated)           # a time limit is not terminal
         learning = run.total_steps >= cfg["warmup"] and run.total_steps % cfg["update_every"] == 0
-        stats = agent.learn(actor=run.total_steps >= cfg["actor_delay"]) if learning else None   # eq. (3)-(6)
+        stats = agent.learn() if learning else None           # eq. (3)-(6)
         s = s2                                            # the easy-to-miss line
         run.after_step(r, info, stats)
         if terminated or truncated:
@@ -188,11 +173,10 @@ def validate(agent, cfg, best=None):
     a score (survival first, then a level attitude and a small yaw rate), and whether it
     passes the bar. A policy that passes and would rank above `best`, the kept one, is
     confirmed on more starts before it counts as passing. A run in a world that varies flies
-    its starts in that world too (eval_world_starts), and their share survived, times 10,
-    adds to the score."""
+    as many starts in that world too, and their share survived, times 10, adds to the score."""
     v = validation_numbers(validation_flights(agent, make_env(cfg, world="nominal"), cfg["eval_starts"]))
     if cfg["world"] != "nominal":
-        n = cfg["eval_world_starts"] or cfg["eval_starts"]
+        n = cfg["eval_starts"]
         flights = validation_flights(agent, make_env(cfg), n)
         v["world_survived"], v["world_n"] = sum(r["survived"] for r in flights), n
         v["score"] += 10 * v["world_survived"] / n
@@ -249,16 +233,14 @@ def make_env(cfg, world=None, yardstick=True):
     """The training environment a config describes (in the named world if given, for flights
     that no one trains on: without the hold term); yardstick=False for the loop's own (env.py)."""
     ranges = quadworld.WORLDS[cfg["world"] if world is None else world]
-    hold = (cfg["hold_weight"], cfg["hold_height_weight"]) if world is None else (0.0, 0.0)
-    return sensors.make_env(reward=cfg["reward"], layout=cfg["layout"], max_steps=cfg["max_steps"],
-                            collision_penalty=cfg["collision_penalty"],
-                            action_repeat=cfg["action_repeat"], action=cfg["action"],
-                            obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
-                            hover_authority=cfg["hover_authority"], velocity_weight=cfg["velocity_weight"],
-                            action_weight=cfg["action_weight"],
-                            world=quadworld.World(ranges, *hold) if ranges or any(hold) else None,
-                            yardstick=yardstick, residual=cfg["residual"],
-                            residual_weight=cfg["residual_weight"], residual_pd=cfg["residual_pd"])
+    hold = cfg["hold_weight"] if world is None else 0.0
+    return evaluate.make_env(reward=cfg["reward"], layout=cfg["layout"], max_steps=cfg["max_steps"],
+                             collision_penalty=cfg["collision_penalty"],
+                             action_repeat=cfg["action_repeat"], action=cfg["action"],
+                             obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
+                             hover_authority=cfg["hover_authority"], residual=cfg["residual"],
+                             world=quadworld.World(ranges, hold) if ranges or hold else None,
+                             yardstick=yardstick)
 
 
 def make_agent(cfg, env):
@@ -315,7 +297,7 @@ def new_config(given):
         sensors.Sensors(extras)          # the order its blocks need (flow before flow_velocity)
     except ValueError as e:
         runs.fail(f"argument --obs-extras: {e}")
-    problem = cfg["residual"] and residual.problem(cfg["action"], extras)
+    problem = cfg["residual"] and pd.hold_problem(cfg["action"], extras)
     if problem:
         runs.fail(f"argument --residual: {problem}")
     return cfg
@@ -336,10 +318,10 @@ def resumed_config(cfg, given):
     return dict(cfg, **{k: v for k, v in given.items() if k in RUN_CONTROL})
 
 
-def setup(args, given, stop):
-    """(cfg, agent, env, run, banner) of a new run, or of the run --resume continues."""
+def setup(args, given, stop, folder):
+    """(cfg, agent, env, run, banner) of a new run in folder, or of the run --resume continues."""
     if args.resume is not None:
-        out = args.resume or args.out or default_out(given)
+        out = args.resume or args.out or default_out(given, folder)
         agent, meta = runs.read_resume_checkpoint(out)
         cfg = resumed_config(meta["config"], given)
         env = make_env(cfg, yardstick=False)
@@ -350,7 +332,7 @@ def setup(args, given, stop):
         return cfg, agent, env, run, (f"resuming {out} at episode {run.episode}, step "
                                       f"{run.total_steps:,} (to episode {cfg['episodes']})")
     cfg = new_config(given)
-    out = args.out or default_out(given)
+    out = args.out or default_out(given, folder)
     runs.new_folder(out, args.force)
     env = make_env(cfg, yardstick=False)   # the loop reads its reward, never eq. (10)
     agent = make_agent(cfg, env)
@@ -370,16 +352,19 @@ def preset_of(given):
     return given.get("preset") or (reward if reward in PRESETS else "paper")
 
 
-def default_out(given):
-    return os.path.join("runs", f"{preset_of(given)}-seed{given.get('seed', 0)}")
+def default_out(given, folder="runs"):
+    return os.path.join(folder, f"{preset_of(given)}-seed{given.get('seed', 0)}")
 
 
-def main(argv=None):
+def main(argv=None, program="train.py", folder="runs"):
+    """Train, or resume; program: the command the lines it prints name, folder: where a run
+    goes without --out (its latest link beside it)."""
     try:
         args, given = parse_args(argv)
         with runs.StopSignals() as stop:     # from here on Ctrl-C saves instead of killing
-            cfg, agent, env, run, banner = setup(args, given, stop)
+            cfg, agent, env, run, banner = setup(args, given, stop, folder)
             runs.mark_latest(run.out)
+            run.program = program
             run.open(banner)
             try:
                 with np.errstate(over="ignore", invalid="ignore"):   # divergence is caught
@@ -389,7 +374,7 @@ def main(argv=None):
             finally:
                 run.close()       # log files and training.png, still under our handlers
     except runs.BadInput as e:
-        return runs.report_bad_input("train.py", e)
+        return runs.report_bad_input(program, e)
 
 
 if __name__ == "__main__":

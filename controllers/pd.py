@@ -1,0 +1,128 @@
+"""Hand-written controllers, the yardsticks a learned policy is read beside (past the paper).
+
+pd_controller: a cascade PD of the paper's room, from the observation alone: its height from
+the down and up rays, the walls from the four plate-edge rays (evaluate.py's "pd").
+HoldPD: the flow deck's hold of the real room: a PID on the way and climb since the start that
+the flow deck gives (real_room/sensors.py), pushed off whatever the rangefinders see near, and
+acting on the deck only while it sees (real_room/stress.py's "hold"; the PD that the robust
+preset's learned correction corrects, real_room/residual.py).
+Both end in pd_inner_loop: attitude PD, yaw-rate damping and the rotors' mixer.
+"""
+import numpy as np
+
+import env as quadenv
+
+GRAVITY = 9.81       # m/s^2: an acceleration asked for over GRAVITY is the tilt that gives it
+# the range PD's gains, hand-tuned on Table III starts (not on the test seeds' outcome)
+PD = {"att_p": 0.6, "att_d": 0.08, "yaw_d": 0.05, "z_p": 0.12, "z_d": 0.15,
+      "wall_p": 0.25, "vel_d": 0.8, "max_tilt": 0.3, "z_ref": 3.0}
+# HoldPD's gains: a first guess, kept when a few others flew the stress test's "all of the
+# above" no better; the walls' two: the second pair tried
+HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0,
+           "wall_gain": 4.0, "wall_reach": 2.0}
+HOLD_INPUTS = ("flow_velocity", "flow_position", "flow_climb")   # its last 5 inputs: v (2), way (2), climb
+UPRIGHT_FLOOR = 0.5  # R22 below which the collective's tilt boost 1 / R22 grows no more (2x at most)
+
+
+def pd_controller(dt):
+    """The range PD, obs (S,) -> rotor commands (4,), a decision every dt s. Both layouts begin
+    with the same 6 rays, so it flies either."""
+    k, memory = PD, {}
+
+    def act(obs):
+        R, r = obs[:9], obs[15:21]                            # r: +x -x +y -y up down
+        tilt = R[8]                                           # R22: cos of the tilt
+        z = r[5] * tilt if r[5] < 2.9 else (6.0 - r[4] * tilt if r[4] < 2.9 else k["z_ref"])
+        prev = memory.get("prev", (z, r))
+        vz = (z - prev[0]) / dt                               # height rate from the ranges
+        # velocity toward each wall from the change of its range; 0 where nothing is seen
+        seen = (r[:4] < 2.9) & (prev[1][:4] < 2.9)
+        dr = np.where(seen, (r[:4] - prev[1][:4]) / dt, 0.0)
+        vx, vy = (dr[1] - dr[0]) / 2, (dr[3] - dr[2]) / 2
+        memory["prev"] = (z, r.copy())
+        # outer loop: push away from near walls, damp the seen velocity
+        ax = k["wall_p"] * (r[0] - r[1]) - k["vel_d"] * vx
+        ay = k["wall_p"] * (r[2] - r[3]) - k["vel_d"] * vy
+        pitch_ref = np.clip(ax / GRAVITY, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
+        roll_ref = np.clip(-ay / GRAVITY, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
+        T = (quadenv.HOVER_COMMAND + k["z_p"] * (k["z_ref"] - z) - k["z_d"] * vz) / max(tilt, 0.7)
+        return pd_inner_loop(obs, roll_ref, pitch_ref, T)    # height PD on the collective T
+    return act
+
+
+def pd_inner_loop(obs, roll_ref, pitch_ref, T):
+    """Attitude PD and yaw-rate damping from R and the gyro, mixed about the collective T into
+    rotor commands (4,); rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y (quad.xml)."""
+    k, omega = PD, obs[12:15]
+    roll, pitch, _ = quadenv.euler_zyx(obs[:9])
+    tau_r = k["att_p"] * (roll_ref - roll) - k["att_d"] * omega[0]
+    tau_p = k["att_p"] * (pitch_ref - pitch) - k["att_d"] * omega[1]
+    tau_y = -k["yaw_d"] * omega[2]
+    # mixer: roll torque ~ sum y_i f_i, pitch torque ~ -sum x_i f_i, yaw: rotors 1, 3 +
+    return np.array([T + tau_r - tau_p + tau_y, T + tau_r + tau_p - tau_y,
+                     T - tau_r + tau_p + tau_y, T - tau_r - tau_p - tau_y])
+
+
+def hold_problem(action, obs_extras):
+    """Why HoldPD cannot fly an environment of this action and these obs_extras, or None."""
+    if action != "hover" or "flow" not in obs_extras or tuple(obs_extras[-3:]) != HOLD_INPUTS:
+        return "needs --action hover and --obs-extras with flow, ending with " + ",".join(HOLD_INPUTS)
+    return None
+
+
+def flow_valid_at(env):
+    """The index of the flow deck's valid flag (the flow block's 4th entry) in env's observation."""
+    before = env.obs_extras[:env.obs_extras.index("flow")]
+    return 15 + env.n_ranges + sum(env.extra_sizes[e] for e in before) + 3
+
+
+class HoldPD:
+    """The flow deck's hold, obs (S,) -> rotor commands (4,), a decision every dt s: PID on the
+    way and climb since the start (the observation's last 5 inputs), the flow velocity its
+    damping, the climb's rate the height's; the tilt it asks for capped at HOLD_PD["max_tilt"].
+    Pushed off anything the +-x, +-y, top and bottom rays (obs[15:21], layout a or b) see nearer
+    than wall_reach, wall_gain m/s^2 per m nearer. blind_at: where the flow deck's valid flag
+    sits in obs (flow_valid_at). While it is 0 (above the ranger's 4 m, tilted past the camera's
+    view) the velocity and the way are the last ones seen, stale, and damping a stale velocity
+    can run the drone into a wall: the PD leaves them out then, levels, and holds its height and
+    the walls' push."""
+
+    def __init__(self, dt, blind_at):
+        self.dt, self.blind_at = dt, blind_at
+        self.reset()
+
+    def reset(self):
+        self.sum, self.climb = np.zeros(3), None      # the error summed over time (m s); the last climb
+
+    def __call__(self, obs):
+        k, g = HOLD_PD, GRAVITY
+        v, error = obs[-5:-3], obs[-3:]                       # v (2) m/s; way (2), climb (1) m
+        if obs[self.blind_at] == 0.0:                         # the deck sees nothing now
+            v, error = np.zeros(2), np.array([0.0, 0.0, error[2]])
+        vz = 0.0 if self.climb is None else (error[2] - self.climb) / self.dt
+        self.climb, self.sum = error[2], self.sum + self.dt * error
+        ax, ay = -k["p"] * error[:2] - k["d"] * v - k["i"] * self.sum[:2]
+        az = -k["z_p"] * error[2] - k["z_d"] * vz - k["z_i"] * self.sum[2]
+        px, nx, py, ny, top, bottom = obs[15:21]              # m, body frame: +x, -x, +y, -y, up, down
+        push = self.push
+        ax, ay, az = ax + push(nx) - push(px), ay + push(ny) - push(py), az + push(bottom) - push(top)
+        pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
+        roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
+        T = quadenv.HOVER_COMMAND * (1 + az / g) / max(obs[8], UPRIGHT_FLOOR)
+        return pd_inner_loop(obs, roll_ref, pitch_ref, T)
+
+    @staticmethod
+    def push(r):
+        """m/s^2 away from something r m away."""
+        return HOLD_PD["wall_gain"] * max(0.0, HOLD_PD["wall_reach"] - r)
+
+    def get_state(self):
+        return {"sum": self.sum.tolist(), "climb": None if self.climb is None else float(self.climb)}
+
+    def set_state(self, state):
+        self.sum, self.climb = np.array(state["sum"], float), state["climb"]
+
+
+def hold_pd(env):
+    """The HoldPD of env (whose observation hold_problem accepts)."""
+    return HoldPD(env.dt, flow_valid_at(env))

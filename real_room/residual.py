@@ -1,0 +1,72 @@
+"""A learned correction on the flow deck's hand-written hold (residual reinforcement learning, as
+Johannink et al. 2019 and Silver et al. 2018 pose it). ResidualEnv flies a QuadEnv with
+controllers/pd.py's HoldPD: the agent's action a in [-1, 1]^4 adds `scale * a` to HoldPD's
+command, both around hover (action="hover"'s u),
+
+    u = clip(u_pd(s) + scale * a, -1, 1),        rotor = 0.34 + authority * u,
+
+so an agent whose actions are near 0 (ddpg_numpy's actor at its start) flies as the PD does, and
+learns only what the PD gets wrong. The reward, the observation and the world are the QuadEnv's;
+prev_action holds u, the command sent. The robust preset is one (train.py --residual 0.15);
+evaluate.make_env builds it; env.py and ddpg_numpy.py never import this file.
+"""
+import numpy as np
+
+import env as quadenv
+from controllers import pd
+
+
+class ResidualEnv:
+    """env (a QuadEnv that pd.hold_problem accepts) flown by HoldPD, the agent's action a
+    correction of up to `scale` on each rotor's u. Everything but the action, its space, reset,
+    step and the saved state is env's."""
+
+    def __init__(self, env, scale):
+        reason = pd.hold_problem(env.action_kind, env.obs_extras)
+        if reason:
+            raise ValueError(reason)
+        if not 0.0 < float(scale) <= 2.0:
+            raise ValueError(f"residual must be in (0, 2], got {scale}")
+        self.env, self.scale = env, float(scale)
+        self.pd, self.obs = pd.hold_pd(env), None
+        self.action_space = quadenv.Box(-np.ones(env.act_dim), np.ones(env.act_dim))
+
+    def __getattr__(self, name):    # what is not the residual's is the environment's
+        return getattr(self.__dict__["env"], name)
+
+    @property
+    def np_random(self):            # one generator, the environment's: a caller may set it
+        return self.env.np_random
+
+    @np_random.setter
+    def np_random(self, rng):
+        self.env.np_random = rng
+
+    def command(self, a):
+        """u (4,): HoldPD's command around hover plus scale * a, within [-1, 1]. A decision of the
+        PD: its sums and last climb move on, so step calls it once per decision."""
+        u_pd = (self.pd(self.obs) - quadenv.HOVER_COMMAND) / self.env.authority
+        return np.clip(u_pd + self.scale * np.asarray(a, float), -1.0, 1.0)
+
+    def reset(self, seed=None, options=None):
+        self.pd.reset()
+        self.obs, info = self.env.reset(seed=seed, options=options)
+        return self.obs, info
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.env.act_dim,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, of shape ({self.env.act_dim},), got {a}")
+        self.obs, reward, terminated, truncated, info = self.env.step(self.command(a))
+        return self.obs, reward, terminated, truncated, info
+
+    def kwargs(self):
+        return dict(self.env.kwargs(), residual=self.scale)
+
+    def get_state(self):
+        return dict(self.env.get_state(), residual=self.pd.get_state())
+
+    def set_state(self, state):
+        self.obs = self.env.set_state(state)
+        self.pd.set_state(state["residual"])
+        return self.obs

@@ -1,0 +1,184 @@
+"""The real room's extra inputs, past the improved preset's memory: the optical-flow deck, the
+velocity over the floor it gives, the way and the climb it says the drone has made since its
+start, and each rangefinder's smoothed rate (obs_extras "flow", "flow_velocity",
+"flow_position", "flow_climb", "range_rate"; the robust preset has them all). The flow velocity
+leaves out the gyro's bias, estimated as the attitude estimate sees it (body_rate).
+
+QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
+observation and when it saves or restores an episode, and nowhere else; env.py never imports
+this file, and evaluate.make_env builds the Sensors an environment's obs_extras need.
+"""
+import math
+
+import env as quadenv
+
+NAMES = ("range_rate", "flow", "flow_velocity", "flow_position", "flow_climb")
+NEEDS = {"flow_velocity": "flow", "flow_position": "flow_velocity", "flow_climb": "flow"}   # block: what it reads
+RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
+HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
+BIAS_TIME = 2.0         # s, the gyro's bias is the gyro less R's turn averaged over 2 s (an
+                        # assumption: the attitude estimator's bias tracking, as a complementary filter's)
+
+# The optical-flow deck ("flow"): a downward camera and a time-of-flight ranger under the drone,
+# as Bitcraze's Flow deck v2 carries them (PixArt PMW3901, ST VL53L1x). It reports the flow of
+# the floor seen through the camera, in rad/s, the height along its axis, and whether the
+# reading is valid; one decision late.
+FLOW_MAX_RATE = 7.4               # rad/s, PMW3901 datasheet: the fastest flow it tracks
+FLOW_MIN_HEIGHT = 0.08            # m, PMW3901: its lens focuses from 80 mm
+FLOW_MAX_HEIGHT = 4.0             # m, VL53L1x in its long-distance mode
+FLOW_HALF_FOV = math.radians(21)  # PMW3901's 42 deg field of view: the floor fills it while the
+                                  # drone tilts less than 90 - 21 deg
+FLOW_NOISE = 0.2                  # rad/s per reading: an assumption, about a fifth of a pixel per 20 ms
+FLOW_HEIGHT_NOISE = 0.01          # fraction of the height, as the rangefinders (an assumption)
+FLOW_INVALID = [0.0, 0.0, 0.0, 0.0]   # what the deck reports when it cannot see the floor
+FLOW_VELOCITY_LIMIT = (quadenv.GYRO_RANGE + FLOW_MAX_RATE) * FLOW_MAX_HEIGHT * 1.1   # m/s, its bound
+
+
+def flow_reading(R, z, vel, angvel):
+    """What the flow deck measures, without noise: [flow_x, flow_y (rad/s), height (m), 1], or
+    FLOW_INVALID. R: 9 floats row-major, z: height of the body (m), vel: world velocity (3),
+    angvel: body rates (3). A floor point straight below moves across the camera at
+    (omega_y - v_x / h, -omega_x - v_y / h), v the velocity in the body frame and h the
+    distance along the camera's axis: no privileged velocity, only velocity over height."""
+    cos_tilt = R[8]                                            # the camera looks along body -z
+    if cos_tilt <= math.sin(FLOW_HALF_FOV):                    # tilted too far to see only floor
+        return FLOW_INVALID
+    h = z / cos_tilt
+    vx = R[0] * vel[0] + R[3] * vel[1] + R[6] * vel[2]         # (R^T v)_x: body frame
+    vy = R[1] * vel[0] + R[4] * vel[1] + R[7] * vel[2]
+    flow_x, flow_y = angvel[1] - vx / h, -angvel[0] - vy / h
+    if not FLOW_MIN_HEIGHT <= h <= FLOW_MAX_HEIGHT or max(abs(flow_x), abs(flow_y)) > FLOW_MAX_RATE:
+        return FLOW_INVALID
+    return [flow_x, flow_y, h, 1.0]
+
+
+def flow_velocity(reading, gyro):
+    """The body-frame velocity over the floor [vx, vy] m/s that a flow reading says: flow_reading
+    solved for v with the gyro's rates; [0, 0] while the deck cannot see the floor."""
+    flow_x, flow_y, h, valid = reading
+    return [(gyro[1] - flow_x) * h, (-gyro[0] - flow_y) * h] if valid else [0.0, 0.0]
+
+
+def dead_reckon(pos, v, R, dt, keep):
+    """flow_position's step: the displacement pos [x, y] (m, world frame), leaking as keep, moved
+    on for dt by the body-frame velocity v [vx, vy] (m/s) turned into the world, (R v)_x, (R v)_y."""
+    world = (R[0] * v[0] + R[1] * v[1], R[3] * v[0] + R[4] * v[1])
+    return [keep * p + dt * x for p, x in zip(pos, world)]
+
+
+def body_rate(R0, R1, dt):
+    """The body rates [wx, wy, wz] (rad/s) that turn attitude R0 into R1 (9 floats each,
+    row-major) in dt: the skew part of D = R0^T R1, which is I + [w]x dt for a small turn."""
+    def d(i, j):   # D[i][j] = sum_k R0[k][i] R1[k][j]
+        return R0[i] * R1[j] + R0[3 + i] * R1[3 + j] + R0[6 + i] * R1[6 + j]
+    return [(d(2, 1) - d(1, 2)) / (2 * dt), (d(0, 2) - d(2, 0)) / (2 * dt), (d(1, 0) - d(0, 1)) / (2 * dt)]
+
+
+def heading_frame(pos, R):
+    """A world-frame [x, y] seen from the drone's heading (the yaw of R): what a policy can steer by."""
+    yaw = math.atan2(R[3], R[0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return [c * pos[0] + s * pos[1], -s * pos[0] + c * pos[1]]
+
+
+class Sensors:
+    """The blocks of NAMES that obs_extras asks for, and their state within an episode."""
+
+    def __init__(self, obs_extras):
+        extras = list(obs_extras)
+        for name, needs in NEEDS.items():
+            if name in extras and needs not in extras[:extras.index(name)]:
+                raise ValueError(f"obs_extras {name} reads {needs}: give {needs} before it")
+        self.names = tuple(e for e in extras if e in NAMES)
+
+    def attach(self, env):
+        """Sizes, bounds (low list, high list) and scales of the blocks for env (its ranges
+        and decision time)."""
+        n, self.keep, self.dt = env.n_ranges, math.exp(-env.dt / RANGE_RATE_TIME), env.dt
+        self.keep_pos, self.keep_bias = math.exp(-env.dt / HOLD_TIME), math.exp(-env.dt / BIAS_TIME)
+        d = env.data   # views made once (they follow every step): the body's R, qpos, qvel
+        self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
+        self.n = n
+        self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2,
+                      "flow_climb": 1}
+        far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
+        rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
+        self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
+                       "flow": ([-FLOW_MAX_RATE, -FLOW_MAX_RATE, 0.0, 0.0],
+                                [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
+                       "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2),
+                       "flow_position": ([-far] * 2, [far] * 2),
+                       "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1])}
+        self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
+                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0]}
+        self.reset()
+
+    def reset(self):
+        """Every block at rest at the start of an episode."""
+        self.rate = [0.0] * self.n     # range_rate starts at rest
+        self.flow = None               # the flow deck's first reading is its own
+        self.flow_v = [0.0, 0.0]       # and flow_velocity starts at rest
+        self.pos = [0.0, 0.0]          # flow_position: at the start
+        self.z0, self.climb = None, 0.0  # flow_climb: no height seen yet
+        self.bias, self.R_prev = [0.0, 0.0, 0.0], None   # the gyro's bias: none known, no turn seen yet
+
+    def block(self, name, env, delta, imu):
+        """One block of the observation, a list; delta (n floats): each range's change since the
+        last decision, imu (6 floats): the accelerometer and gyro as reported."""
+        if name == "flow":                             # a sensor, one decision late
+            now = self.flow_now(env)
+            self.seen, self.flow = (now if self.flow is None else self.flow), now
+            return self.seen
+        if name == "flow_velocity":                    # the flow reported above, solved for v with the
+            self.track_bias(imu[3:])                   # gyro less its bias, low-passed like range_rate;
+            if self.seen[3]:                           # held while blind
+                gyro = [g - b for g, b in zip(imu[3:], self.bias)]
+                v, keep = flow_velocity(self.seen, gyro), self.keep
+                self.flow_v = [keep * a + (1 - keep) * b for a, b in zip(self.flow_v, v)]
+            return self.flow_v
+        if name == "flow_position":                    # flow_velocity integrated in the world frame
+            R = self.R.tolist()                        # (R: the attitude the observation holds)
+            if self.seen[3]:
+                self.pos = dead_reckon(self.pos, self.flow_v, R, self.dt, self.keep_pos)
+            else:                                      # blind: no motion seen, only the leak
+                self.pos = [self.keep_pos * p for p in self.pos]
+            return heading_frame(self.pos, R)
+        if name == "flow_climb":                       # the deck's height above the floor, less its
+            if self.seen[3]:                           # first valid one: held while blind
+                z = self.seen[2] * float(self.R[8])    # along the camera's axis -> vertical
+                self.z0 = z if self.z0 is None else self.z0
+                self.climb = z - self.z0
+            return [self.climb]
+        keep, dt = self.keep, self.dt                  # "range_rate": m/s, low-passed, so that
+        self.rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self.rate, delta)]  # noise averages out
+        return self.rate
+
+    def track_bias(self, gyro):
+        """The gyro's bias estimate moves on: the gyro (3 floats) less the rate R turned at since
+        the last decision, low-passed. R is exact, so the difference is the bias and the noise."""
+        R = self.R.tolist()
+        if self.R_prev is not None:
+            seen = [g - w for g, w in zip(gyro, body_rate(self.R_prev, R, self.dt))]
+            self.bias = [self.keep_bias * b + (1 - self.keep_bias) * x for b, x in zip(self.bias, seen)]
+        self.R_prev = R
+
+    def flow_now(self, env):
+        """The flow deck's reading of env's current state (flow_reading), with its noise."""
+        qvel, rng = self.qvel.tolist(), env.np_random
+        reading = flow_reading(self.R.tolist(), float(self.qpos[2]), qvel[:3], qvel[3:])
+        if reading[3]:                                 # the noisy reading stays within the deck's range
+            flow = [quadenv.clip(x + FLOW_NOISE * rng.standard_normal(), -FLOW_MAX_RATE, FLOW_MAX_RATE)
+                    for x in reading[:2]]
+            reading = flow + [reading[2] * (1.0 + FLOW_HEIGHT_NOISE * rng.standard_normal()), 1.0]
+        return reading
+
+    def get_state(self):
+        """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
+        return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
+                "flow_position": self.pos, "flow_climb": [self.z0, self.climb],
+                "gyro_bias": [self.bias, self.R_prev]}
+
+    def set_state(self, state):
+        self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
+        self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
+        self.bias, self.R_prev = state["gyro_bias"]

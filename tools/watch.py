@@ -1,0 +1,204 @@
+"""Watch the drone: python watch.py --viewer | --gif FILE | --coverage [--out DIR]
+
+--viewer flies a controller in MuJoCo's interactive viewer, in real time, episode after
+episode; --gif writes one flight from the chase camera (needs an OpenGL context, e.g.
+MUJOCO_GL=egl); --coverage draws the rays of both sensor layouts near a corner (the
+analogue of Fig. 3c, 3d). The controller is the agent of --run or --checkpoint (default:
+runs/latest, else the shipped policy), or --controller pd / random.
+"""
+import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
+
+import argparse
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+
+
+if __name__ == "__main__":
+    runs.import_mujoco_or_exit("tools.watch")   # a bad MUJOCO_GL: one line, before any work
+import mujoco
+
+import env as quadenv
+import evaluate
+import figures
+
+# the viewer's camera tracks the drone from 5 m away and 30 deg above: the floor and walls behind it
+VIEWER_CAMERA = {"distance": 5.0, "elevation": -30.0, "azimuth": 135.0}   # m, deg, deg
+COVERAGE_POSE = {"pos": [3.3, 3.6, 3.0], "vel": [0, 0, 0], "angvel": [0, 0, 0],
+                 "quat": quadenv.yaw_quat(0.35)}   # near the corner x = y = 4.5, yawed 20 deg
+
+
+def ray_label(sensor):
+    """A short name of a rangefinder for the figure: rf_edge_px -> +x, rf_arm1_l -> 1l."""
+    name = sensor.removeprefix("rf_")
+    return {"edge_px": "+x", "edge_nx": "-x", "edge_py": "+y", "edge_ny": "-y"}.get(
+        name, name.replace("arm", "").replace("_", ""))
+
+
+def draw_drone(ax, model, data):
+    """The drone seen from above, to scale: plate, arms and rotors."""
+    from matplotlib.patches import Circle
+    plate = model.geom("plate").id
+    R, c, (hx, hy, _) = data.geom_xmat[plate].reshape(3, 3), data.geom_xpos[plate], model.geom_size[plate]
+    corners = np.array([c + R @ [sx * hx, sy * hy, 0] for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1), (1, 1))])
+    ax.fill(corners[:, 0], corners[:, 1], color="0.2", zorder=3)
+    for k in range(1, 5):
+        rotor = data.geom_xpos[model.geom(f"rotor{k}").id]
+        ax.plot([c[0], rotor[0]], [c[1], rotor[1]], color="0.2", lw=1.5, zorder=3)
+        radius = model.geom_size[model.geom(f"rotor{k}").id][0]
+        ax.add_patch(Circle(rotor[:2], radius, color="tab:gray", alpha=0.8, zorder=3))
+
+
+def save_coverage_figure(out):
+    """Fig. 3c/3d analogue: the rays of layouts A and B from a pose near a corner, from above."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6))
+    for ax, layout in zip(axes, ("a", "b")):
+        e = quadenv.QuadEnv(layout=layout)
+        _, info = e.reset(seed=0, options=COVERAGE_POSE)
+        m, d = e.model, e.data
+        for name, reading in zip(quadenv.LAYOUTS[layout], info["ranges"]):
+            site = m.site(name).id
+            p, u = d.site_xpos[site], d.site_xmat[site].reshape(3, 3)[:, 2]   # ray along site z
+            if abs(u[2]) > 0.5:
+                continue                                    # up and down: not in a top view
+            q = p + reading * u
+            ax.plot([p[0], q[0]], [p[1], q[1]], color="tab:red" if reading < 1 else "tab:blue", lw=1)
+            ax.plot(*q[:2], "k.", ms=3)
+            ax.annotate(ray_label(name), q[:2] + 0.13 * u[:2], fontsize=8, ha="center", va="center")
+        draw_drone(ax, m, d)
+        ax.axvline(4.5, color="k", lw=3), ax.axhline(4.5, color="k", lw=3)
+        ax.set(xlim=(0.1, 4.75), ylim=(0.4, 4.75), aspect="equal", xlabel="x (m)", ylabel="y (m)",
+               title=f"layout {layout.upper()}: {e.n_ranges} rangefinders, {e.n_ranges - 2} in this view")
+    handles = [plt.Line2D([], [], color="tab:red"), plt.Line2D([], [], color="tab:blue")]
+    fig.legend(handles, ["ray reads under 1 m (eq. (8) scores -14)", "ray reads 1 to 3 m (3: nothing within reach)"],
+               loc="lower center", ncol=2, frameon=False)
+    x, y, _ = COVERAGE_POSE["pos"]
+    fig.suptitle(f"Coverage near a corner (cf. Fig. 3c, 3d), from above: walls at x, y = "
+                 f"{quadenv.ROOM_HALF_WIDTH:g} m, the drone {quadenv.ROOM_HALF_WIDTH - x:.1f} m and "
+                 f"{quadenv.ROOM_HALF_WIDTH - y:.1f} m from them (up and down rays not shown)", fontsize=11)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    path = figures.savefig(fig, out, "coverage.png")
+    plt.close(fig)
+    return path
+
+
+def open_renderer(model, height, width):
+    """mujoco.Renderer for an offscreen image; one line and status 2 if no OpenGL context can
+    be made here (glfw without a display makes a window context but no MuJoCo one)."""
+    try:
+        with warnings.catch_warnings():   # glfw warns about the missing display before failing
+            warnings.simplefilter("ignore")
+            return mujoco.Renderer(model, height, width)
+    except Exception as e:   # no OpenGL here: say so in one line
+        runs.fail(f"--gif needs an OpenGL context (try MUJOCO_GL=egl or osmesa): {type(e).__name__}")
+
+
+def save_gif(make, env, seed, options, path, fps=25):
+    """A GIF of one flight from the chase camera; needs an OpenGL context (MUJOCO_GL=egl)."""
+    from PIL import Image
+    renderer = open_renderer(env.model, 240, 320)
+    controller, (obs, _) = make(seed), env.reset(seed=seed, options=options)
+    frames, every = [], max(1, round(1 / (fps * env.dt)))
+    for k in range(10**9):
+        obs, _, terminated, truncated, _ = env.step(controller(obs))
+        if k % every == 0:
+            renderer.update_scene(env.data, camera="chase")
+            frames.append(Image.fromarray(renderer.render()))
+        if terminated or truncated:
+            break
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=1000 // fps, loop=0)
+    return path
+
+
+def play_in_viewer(make, env, scenario, name):
+    """Fly episode after episode in MuJoCo's interactive viewer, in real time: the camera
+    follows the drone (the mouse still turns and zooms it), the rangefinder rays are drawn,
+    and MuJoCo's side panels start hidden (Tab and Shift+Tab show them)."""
+    import mujoco.viewer
+    print(f"viewer: {name} controller, {scenario} starts; close the window to stop")
+    with mujoco.viewer.launch_passive(env.model, env.data, show_left_ui=False,
+                                      show_right_ui=False) as view:
+        view.opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
+        view.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        view.cam.trackbodyid = env.model.body("quad").id
+        for key, value in VIEWER_CAMERA.items():
+            setattr(view.cam, key, value)
+        episode = 0
+        while view.is_running():
+            seed = (evaluate.TEST_SEEDS if scenario == "test" else evaluate.WALL_SEEDS) + episode
+            controller = make(seed)
+            obs, _ = env.reset(seed=seed, options=evaluate.start_options(scenario, seed))
+            start, done, terminated = time.perf_counter(), False, False
+            while view.is_running() and not done:
+                # step until the flight catches up with the clock, then show it: real time
+                # however slowly the window draws
+                while not done and env.t * env.dt <= time.perf_counter() - start:
+                    obs, _, terminated, truncated, _ = env.step(controller(obs))
+                    done = terminated or truncated
+                caption = f"{name}, {figures.SCENARIO_TITLES[scenario]}\nseed {seed}, t = {env.t * env.dt:.1f} s"
+                view.set_texts((None, None, caption + (", crashed" if terminated else ""), None))
+                view.sync()
+                time.sleep(max(0.0, start + env.t * env.dt - time.perf_counter()))
+            time.sleep(1.0 if terminated else 0.0)      # a moment to see the crash
+            episode += 1
+    return 0
+
+
+def controller_and_env(args):
+    """(factory(seed) -> controller, env, name) of --controller: the agent, the PD or random."""
+    if args.controller == "agent":
+        path, _ = runs.find_checkpoint(args.checkpoint, args.run, evaluate.PRETRAINED)
+        agent = evaluate.load_agent(path)
+        print(f"agent: {path}")
+        return (lambda seed: evaluate.agent_controller(agent)), evaluate.make_env(**agent.env_kwargs), "agent"
+    return (evaluate.baseline_factory(args.controller), quadenv.QuadEnv(),
+            args.controller)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
+    p.error = runs.fail
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--viewer", action="store_true", help="fly live in MuJoCo's viewer (needs a display)")
+    what.add_argument("--gif", help="write a GIF of the first episode here (needs MUJOCO_GL=egl or osmesa)")
+    what.add_argument("--coverage", action="store_true", help="draw coverage.png: the rays of both layouts")
+    p.add_argument("--run", help="run folder (default: runs/latest, else the shipped policy)")
+    p.add_argument("--checkpoint", help="a checkpoint file instead of a run")
+    p.add_argument("--controller", default="agent", choices=evaluate.CONTROLLERS, help="who flies (default agent)")
+    p.add_argument("--scenario", default="test", choices=evaluate.EPISODES,
+                   help="test: Table III starts; wall: 1.5 m from a wall at 1 m/s")
+    p.add_argument("--out", default=".", help="folder for coverage.png (default: here)")
+    args = p.parse_args(argv)
+    if args.viewer and not runs.has_display():     # found before any work, not after it
+        runs.fail("--viewer needs a display, and none was found (DISPLAY is not set)")
+    if args.gif:
+        open_renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
+    return args
+
+
+def main(argv=None):
+    try:
+        args = parse_args(argv)
+        if args.coverage:
+            os.makedirs(args.out, exist_ok=True)
+            print(f"wrote {save_coverage_figure(args.out)}")
+            return 0
+        make, env, name = controller_and_env(args)
+        if args.viewer:
+            return play_in_viewer(make, env, args.scenario, name)
+        seed = evaluate.TEST_SEEDS if args.scenario == "test" else evaluate.WALL_SEEDS
+        path = save_gif(make, env, seed, evaluate.start_options(args.scenario, seed), args.gif)
+        print(f"wrote {path} ({name}, first {args.scenario} episode)")
+        return 0
+    except runs.BadInput as e:
+        return runs.report_bad_input("tools.watch", e)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
