@@ -22,6 +22,7 @@ import env as quadenv
 import figures
 from controllers import pd
 from real_room import sensors
+from real_room.commanded import CommandedEnv
 from real_room.residual import ResidualEnv
 
 TEST_SEEDS = 1000              # test episode i uses seed 1000 + i (Table III starts)
@@ -39,10 +40,12 @@ WALL_SHARE = 0.9               # and at least 90 % of the wall flights contact-f
 def make_env(residual=0.0, **kwargs):
     """The environment that env_kwargs describe (a checkpoint's agent.env_kwargs, or a config's):
     QuadEnv(**kwargs) with the Sensors its obs_extras need (none: the paper's inputs); with a
-    residual, the agent's action a correction on the flow deck's hold (real_room/residual.py)."""
-    extras = kwargs.get("obs_extras", ())
+    residual, the agent's action a correction on the flow deck's hold (real_room/residual.py);
+    with reward="commanded", commanded flight (real_room/commanded.py)."""
+    extras, commanded = kwargs.get("obs_extras", ()), kwargs.get("reward") == "commanded"
+    kwargs = dict(kwargs, reward="improved") if commanded else kwargs   # its own reward replaces this one
     env = quadenv.QuadEnv(**kwargs, sensors=sensors.Sensors(extras) if set(extras) & set(sensors.NAMES) else None)
-    return ResidualEnv(env, residual) if residual else env
+    return CommandedEnv(env) if commanded else ResidualEnv(env, residual) if residual else env
 
 
 def load_agent(path):

@@ -2981,3 +2981,136 @@ def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_afte
     again = [f.step(a)[:2] for a in actions]               # observations and rewards (hold's start)
     assert all(np.array_equal(x, y) and r == q for (x, r), (y, q) in zip(first, again))
 
+
+
+# =================================================================================
+# Commanded flight (past the paper): a pilot's velocity, refused where the rays see something
+# =================================================================================
+def commanded_env(world=None, **changes):
+    """The commanded preset's environment (real_room/commanded.py), in a world of these ranges."""
+    cfg = dict(train.COMMANDED, **changes)
+    return train.make_env(cfg, world="nominal") if world is None else evaluate.make_env(
+        **train.make_env(cfg, world="nominal").kwargs(), world=quadworld.World(world))
+
+
+@pytest.mark.parametrize("command, words", [([float("nan"), 0, 0], "finite"), ([1.0, 0.0], "3 finite"),
+                                            ([1.8, 1.0, 0.0], "at most 2 across"), ([0, 0, 0.7], "0.5 up")])
+def test_a_bad_command_is_refused_in_one_line(command, words):
+    from real_room import commanded
+    e = commanded_env()
+    e.reset(seed=0)
+    with pytest.raises(ValueError, match=words) as bad:
+        e.set_command(command)
+    assert "\n" not in str(bad.value)
+    with pytest.raises(ValueError, match=words):
+        e.reset(seed=0, options={"command": command})
+    assert commanded.check_command([1.2, -1.6, 0.5]).tolist() == [1.2, -1.6, 0.5]   # 2.0 across, at the limit
+
+
+def test_the_command_joins_the_observation_and_holds_until_changed():
+    e = commanded_env()
+    at = e.command_at
+    obs, _ = e.reset(seed=1, options={"command": [0.5, -0.25, 0.1]})
+    assert obs[at:at + 3].tolist() == [0.5, -0.25, 0.1] and e.obs_dim == e.observation_space.shape[0]
+    for _ in range(3):
+        obs = e.step(np.zeros(3))[0]
+        assert obs[at:at + 3].tolist() == [0.5, -0.25, 0.1]          # held
+    e.set_command([0.0, 1.0, 0.0])
+    assert e.step(np.zeros(3))[0][at:at + 3].tolist() == [0.0, 1.0, 0.0]   # from the next observation
+    assert e.reset(seed=1, options={"pilot": "none"})[0][at:at + 3].tolist() == [0.0, 0.0, 0.0]   # default zero
+    assert np.allclose(e.obs_scale()[at:at + 3], [2.0, 2.0, 0.5]) and e.act_dim == 3
+
+
+def test_the_commanded_reward_by_hand():
+    from real_room import commanded
+    info = {"vel": np.array([0.0, 1.0, 0.2]), "yaw": math.pi / 2, "collided": False,   # heading +y: forward 1
+            "ranges": [3.0] * 12 + [0.5, 2.0]}
+    terms = commanded.commanded_terms(info, np.array([0.6, 0.0, 0.0]), np.array([0.5, 0.0, -0.5]), 50.0)
+    assert terms["tracking"] == pytest.approx(-0.25 * (0.4 ** 2 + 0.2 ** 2))   # (1 - 0.6, 0, 0.2)
+    assert terms["clearance"] == pytest.approx(-0.2 * (1 / 0.5 - 1))           # one ray under 1 m
+    assert terms["correction"] == pytest.approx(-0.02 * 0.5) and terms["alive"] == 1.0
+    assert commanded.commanded_terms(dict(info, collided=True), np.zeros(3), np.zeros(3), 50.0)["collision"] == -50.0
+
+
+def test_the_filter_caps_the_speed_toward_a_wall_at_its_stopping_speed_and_lets_it_slide():
+    from controllers import prevention
+    k = prevention.PREVENTION
+    assert prevention.stopping_speed(k["margin"]) == 0.0 and prevention.stopping_speed(0.1) == 0.0
+    a, tau = k["accel"], k["delay"]            # by hand: v tau + v^2 / 2a = d - margin, at d = 2
+    v = prevention.stopping_speed(2.0)
+    assert v * tau + v * v / (2 * a) == pytest.approx(2.0 - k["margin"])
+    e = commanded_env()
+    directions = prevention.ray_directions(e)
+    assert directions[0].tolist() == pytest.approx([1, 0, 0]) and directions[4].tolist() == pytest.approx([0, 0, 1])
+    ranges = np.full(14, 3.0)
+    ranges[0] = 1.0                            # something 1 m ahead (+x), nothing else seen
+    slanted = prevention.prevent([1.5, 1.0, 0.0], ranges, directions, 2.0)
+    assert slanted.tolist() == pytest.approx([prevention.stopping_speed(1.0), 1.0, 0.0])   # slides along +y
+    assert prevention.prevent([-1.5, 0.0, 0.3], ranges, directions, 2.0).tolist() == [-1.5, 0.0, 0.3]   # away
+    assert prevention.prevent([0, 0, 0.5], np.full(14, 3.0), directions, None)[2] == 0.0   # blind: no climb
+    assert prevention.prevent([0, 0, 0.5], np.full(14, 3.0), directions, k["ceiling"])[2] == pytest.approx(0.0)
+
+
+def test_the_pd_flies_the_command_and_holds_at_zero():
+    e = commanded_env()
+    obs, info = e.reset(seed=0, options={"command": [1.0, 0.0, 0.0], "pos": [-3.0, 0.0, 2.5], **STILL,
+                                         "quat": quadenv.yaw_quat(0.4)})
+    for _ in range(75):                        # 1.5 s at 1 m/s forward, in the heading of yaw 0.4
+        obs, _, crashed, _, info = e.step(np.zeros(3))
+        assert not crashed
+    heading = [math.cos(0.4), math.sin(0.4)]
+    assert info["vel"][:2] @ heading == pytest.approx(1.0, abs=0.25) and abs(info["vel"][2]) < 0.2
+    e.set_command([0.0, 0.0, 0.0])
+    e.step(np.zeros(3))
+    for _ in range(150):                       # then 3 s at zero: it stops and stays
+        obs, _, crashed, _, info = e.step(np.zeros(3))
+    assert np.linalg.norm(info["vel"]) < 0.2 and not crashed
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_at_a_wall_the_pd_alone_crashes_and_behind_the_filter_stops_short(speed):
+    from real_room import commanded
+    for controller, crashes in ((commanded.as_is, True), (commanded.filtered, False)):
+        e = commanded_env()
+        obs, info = e.reset(seed=2, options={"command": [speed, 0.0, 0.0], "pos": [1.0, 0.0, 2.5], **STILL,
+                                             "quat": LEVEL})
+        act, closest = controller(e), 9.0
+        for _ in range(400):                   # 8 s at the +x wall, 3.5 m ahead
+            obs, _, crashed, _, info = e.step(act(obs))
+            closest = min(closest, e.half_width - info["pos"][0])
+            if crashed:
+                break
+        assert crashed == crashes and (crashes or 0.3 < closest < 1.5), (controller, closest)
+
+
+def test_a_commanded_episode_saved_mid_flight_continues_bit_for_bit(tmp_path):
+    e, rng = commanded_env(world={"pillars": 2}), np.random.default_rng(3)
+    e.reset(seed=5)                                                     # a training pilot's episode
+    for _ in range(60):
+        e.step(rng.uniform(-0.2, 0.2, 3))
+    state, actions = json.loads(json.dumps(e.get_state())), rng.uniform(-0.2, 0.2, (80, 3))
+    straight = [e.step(a)[:2] for a in actions]
+    other = commanded_env(world={"pillars": 2})
+    other.reset(seed=9)
+    other.step(np.ones(3))
+    other.set_state(state)
+    assert all(np.array_equal(o, s) and r == q for (o, r), (s, q) in zip([other.step(a)[:2] for a in actions], straight))
+
+
+def test_a_pilot_can_pin_a_pillar_and_the_world_draws_the_rest():
+    e = commanded_env(world={"pillars": 3, "pillar_radius": 0.2})
+    e.world.pinned = [[2.0, -1.0]]
+    e.reset(seed=0, options={"pilot": "none", "pos": [0.0, 0.0, 2.5]})
+    assert e.world.episode["pillars"][0] == [2.0, -1.0] and len(e.world.episode["pillars"]) == 3
+    e.reset(seed=0, options={"pilot": "none", "pos": [0.0, 0.0, 2.5]})   # pinned once
+    assert e.world.episode["pillars"][0] != [2.0, -1.0]
+
+
+def test_a_commanded_run_trains_validates_and_resumes(tmp_path):
+    out, flags = str(tmp_path / "c"), ["--preset", "commanded", "--warmup", "0", "--eval-every", "2",
+                                       "--eval-starts", "1"] + TINY
+    assert train.main(["--episodes", "2", "--out", out] + flags) == 0
+    assert train.main(["--resume", out, "--episodes", "3"]) == 0
+    agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
+    assert agent.act_dim == 3 and agent.env_kwargs["reward"] == "commanded" and len(read_log(out)) == 3
+    assert isinstance(evaluate.make_env(**agent.env_kwargs), evaluate.CommandedEnv)

@@ -86,7 +86,7 @@ SETTINGS = {
                          "that passes (0: never)"),
 }
 RUN_CONTROL = ("episodes", "max_minutes", "decisions", "checkpoint_every", "report_every", "stop_after")
-CHOICES = {"reward": quadenv.REWARDS, "layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
+CHOICES = {"reward": (*quadenv.REWARDS, "commanded"), "layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
            "world": tuple(quadworld.WORLDS), "actor_out": ("clip", "tanh", "sigmoid"),
            "dtype": ("float32", "float64")}
 PAPER = {k: v[0] for k, v in SETTINGS.items()}
@@ -109,7 +109,14 @@ ROBUST = dict(IMPROVED, world="real-room",  # wind, gusts, mass, thrust, lag, no
               batch_size=256,              # twice the rows per update
               confirm_wall_share=evaluate.WALL_SHARE,   # the bar's 27 of 30
               stop_after=0)
-PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST}
+# commanded flight in the real room: a pilot's velocity command joins the observation, the flow
+# deck's PD tracks a setpoint and the agent moves the setpoint off the command to keep off what
+# the rays see (real_room/commanded.py), trained on the pilots of commanded.PILOTS
+COMMANDED = dict(ROBUST, reward="commanded",  # its own reward: tracking, clearance, the crash
+                 obs_extras="command,range_rate,flow,flow_velocity,flow_position,flow_climb",
+                 residual=0.0, hold_weight=0.0,   # the agent's action is the setpoint's move, not the rotors'
+                 confirm_starts=0, episodes=2000)
+PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST, "commanded": COMMANDED}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
 CONFIRM_SEED = 60_000      # confirmation start i uses seed 60000 + i: nor validation's
 
@@ -174,7 +181,8 @@ def validate(agent, cfg, best=None):
     passes the bar. A policy that passes and would rank above `best`, the kept one, is
     confirmed on more starts before it counts as passing. A run in a world that varies flies
     as many starts in that world too, and their share survived, times 10, adds to the score."""
-    v = validation_numbers(validation_flights(agent, make_env(cfg, world="nominal"), cfg["eval_starts"]))
+    commanded = cfg["reward"] == "commanded"
+    v = validation_numbers(validation_flights(agent, make_env(cfg, world="nominal"), cfg["eval_starts"]), commanded)
     if cfg["world"] != "nominal":
         n = cfg["eval_starts"]
         flights = validation_flights(agent, make_env(cfg), n)
@@ -185,14 +193,16 @@ def validate(agent, cfg, best=None):
     return v
 
 
-def validation_numbers(flights):
+def validation_numbers(flights, commanded=False):
     """A validation's numbers from its flights (evaluate.run_episode's): a score (survival
-    first, then a level attitude and a small yaw rate), and whether they pass the bar."""
+    first, then a level attitude and a small yaw rate; commanded, then the commanded reward's
+    return, which pays for flying the command), and whether they pass the bar."""
     v = {"n": len(flights), "survived": sum(r["survived"] for r in flights)}
-    for key in ("mean_abs_roll", "mean_abs_pitch", "mean_abs_yaw_rate", "time", "paper_return"):
-        v[key] = float(np.mean([r[key] for r in flights]))       # deg, deg, deg/s, s, eq. (10)
+    for key in ("mean_abs_roll", "mean_abs_pitch", "mean_abs_yaw_rate", "time", "paper_return") + ("return",) * commanded:
+        v[key] = float(np.mean([r[key] for r in flights]))       # deg, deg, deg/s, s, eq. (10), its own
     v["tilt"] = v["mean_abs_roll"] + v["mean_abs_pitch"]
-    v["score"] = v["survived"] + v["time"] / 100.0 - v["tilt"] / 10.0 - v["mean_abs_yaw_rate"] / 100.0
+    v["score"] = v["survived"] + (v["return"] / 1000.0 if commanded else
+                                  v["time"] / 100.0 - v["tilt"] / 10.0 - v["mean_abs_yaw_rate"] / 100.0)
     v["passes"] = evaluate.meets_bar(v["survived"], v["n"], v["mean_abs_roll"], v["mean_abs_pitch"],
                                      v["mean_abs_yaw_rate"])
     return v

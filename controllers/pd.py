@@ -8,6 +8,8 @@ acting on the deck only while it sees (real_room/stress.py's "hold"; the PD that
 preset's learned correction corrects, real_room/residual.py).
 Both end in pd_inner_loop: attitude PD, yaw-rate damping and the rotors' mixer.
 """
+import math
+
 import numpy as np
 
 import env as quadenv
@@ -22,6 +24,10 @@ HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0
            "wall_gain": 4.0, "wall_reach": 2.0}
 HOLD_INPUTS = ("flow_velocity", "flow_position", "flow_climb")   # its last 5 inputs: v (2), way (2), climb
 UPRIGHT_FLOOR = 0.5  # R22 below which the collective's tilt boost 1 / R22 grows no more (2x at most)
+SEEN = 2.9           # m: a ray reading less than this sees something (the cut-off is 3 m)
+TRACK_GAIN = 2.0     # 1/s: TrackPD's velocity loop, m/s^2 per m/s of error (a time constant of 0.5 s)
+MOVING = 0.05        # m/s: a setpoint faster than this moves the drone; slower, TrackPD holds
+FUSE_TIME = 0.6      # s: TrackPD's velocity trusts the accelerometer over this, the flow deck beyond
 
 
 def pd_controller(dt):
@@ -70,10 +76,15 @@ def hold_problem(action, obs_extras):
     return None
 
 
+def block_at(env, name):
+    """Where the block `name` of env's obs_extras begins in its observation."""
+    before = env.obs_extras[:env.obs_extras.index(name)]
+    return 15 + env.n_ranges + sum(env.extra_sizes[e] for e in before)
+
+
 def flow_valid_at(env):
     """The index of the flow deck's valid flag (the flow block's 4th entry) in env's observation."""
-    before = env.obs_extras[:env.obs_extras.index("flow")]
-    return 15 + env.n_ranges + sum(env.extra_sizes[e] for e in before) + 3
+    return block_at(env, "flow") + 3
 
 
 class HoldPD:
@@ -87,25 +98,32 @@ class HoldPD:
     can run the drone into a wall: the PD leaves them out then, levels, and holds its height and
     the walls' push."""
 
-    def __init__(self, dt, blind_at):
-        self.dt, self.blind_at = dt, blind_at
+    def __init__(self, dt, blind_at, walls=True):
+        self.dt, self.blind_at, self.walls = dt, blind_at, walls
         self.reset()
 
     def reset(self):
         self.sum, self.climb = np.zeros(3), None      # the error summed over time (m s); the last climb
 
     def __call__(self, obs):
-        k, g = HOLD_PD, GRAVITY
         v, error = obs[-5:-3], obs[-3:]                       # v (2) m/s; way (2), climb (1) m
         if obs[self.blind_at] == 0.0:                         # the deck sees nothing now
             v, error = np.zeros(2), np.array([0.0, 0.0, error[2]])
         vz = 0.0 if self.climb is None else (error[2] - self.climb) / self.dt
-        self.climb, self.sum = error[2], self.sum + self.dt * error
+        self.climb = error[2]
+        return self.pid(obs, v, vz, error)
+
+    def pid(self, obs, v, vz, error):
+        """The PID law on the velocity errors v (2), vz (m/s) and the way and climb errors (3, m),
+        pushed off what the rays see near, through the inner loop to rotor commands (4,)."""
+        k, g = HOLD_PD, GRAVITY
+        self.sum = self.sum + self.dt * error
         ax, ay = -k["p"] * error[:2] - k["d"] * v - k["i"] * self.sum[:2]
         az = -k["z_p"] * error[2] - k["z_d"] * vz - k["z_i"] * self.sum[2]
-        px, nx, py, ny, top, bottom = obs[15:21]              # m, body frame: +x, -x, +y, -y, up, down
-        push = self.push
-        ax, ay, az = ax + push(nx) - push(px), ay + push(ny) - push(py), az + push(bottom) - push(top)
+        if self.walls:
+            px, nx, py, ny, top, bottom = obs[15:21]          # m, body frame: +x, -x, +y, -y, up, down
+            push = self.push
+            ax, ay, az = ax + push(nx) - push(px), ay + push(ny) - push(py), az + push(bottom) - push(top)
         pitch_ref = np.clip(ax / g, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
         roll_ref = np.clip(-ay / g, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
         T = quadenv.HOVER_COMMAND * (1 + az / g) / max(obs[8], UPRIGHT_FLOOR)
@@ -126,3 +144,87 @@ class HoldPD:
 def hold_pd(env):
     """The HoldPD of env (whose observation hold_problem accepts)."""
     return HoldPD(env.dt, flow_valid_at(env))
+
+
+def turn(xy, yaw):
+    """A 2-vector turned by yaw (rad): from the heading frame into the world's, or back with -yaw."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
+
+
+class TrackPD(HoldPD):
+    """HoldPD flying a velocity setpoint (forward, left, up) m/s in the heading frame, set in
+    .setpoint each decision, as a position mode flies a stick: while the setpoint moves the drone
+    across, a velocity loop of gain TRACK_GAIN tracks it and the way held is where the drone is;
+    at a zero setpoint across it holds the way (HoldPD's PID, its integral the trim; the way held
+    leaks by leak per decision, as flow_position's way does, so that the two agree). The climb
+    held moves with the setpoint's up, so that the height's integral trims a heavier drone. It pushes
+    off nothing: keeping off is another's (controllers/prevention.py, or a policy). While the flow
+    deck is blind it damps the velocity that the rays' range rates give (rates_at: where
+    range_rate begins in obs). The flow velocity it damps is the observation's less what its
+    rotation term gets wrong: the flow deck reads one decision late, its velocity is solved with
+    the gyro of now, and when the drone pitches fast the gyro's change times the height is an
+    error of the velocity (keep: the flow velocity's low pass per decision, flow_at: the flow
+    block's place in obs). That velocity, noisy at a few metres' height, is fused with the
+    accelerometer's: integrated, and pulled toward the flow's over FUSE_TIME."""
+
+    def __init__(self, dt, blind_at, rates_at, keep, leak):
+        super().__init__(dt, blind_at, walls=False)
+        self.rates_at, self.keep, self.leak, self.flow_at = rates_at, keep, leak, blind_at - 3
+
+    def reset(self):
+        super().reset()
+        self.ref, self.setpoint = np.zeros(3), np.zeros(3)   # world-frame way (2), climb (1); the setpoint
+        self.gyro, self.late = None, np.zeros(2)             # the last gyro; the low-passed rotation error
+        self.v = None                                        # the fused velocity (forward, left), m/s
+
+    def fused_velocity(self, obs, yaw):
+        """(forward, left) m/s: the accelerometer's acceleration over the floor integrated, pulled
+        toward the flow velocity over FUSE_TIME."""
+        R, flow = obs[:9].reshape(3, 3), self.flow_velocity(obs)
+        a = turn((R @ obs[9:12])[:2], -yaw)                  # specific force: gravity is vertical
+        keep = math.exp(-self.dt / FUSE_TIME)
+        self.v = flow if self.v is None else keep * (self.v + self.dt * a) + (1 - keep) * flow
+        return self.v
+
+    def flow_velocity(self, obs):
+        """The observation's flow velocity (2,) less its low-passed rotation error, m/s."""
+        gyro, h = obs[12:15], obs[self.flow_at + 2]
+        if self.gyro is not None:   # sensors.flow_velocity of the gyro now against the gyro of the reading
+            change = np.array([gyro[1] - self.gyro[1], self.gyro[0] - gyro[0]]) * h
+            self.late = self.keep * self.late + (1 - self.keep) * change
+        self.gyro = gyro.copy()
+        return obs[-5:-3] - self.late
+
+    def __call__(self, obs):
+        sp, yaw = self.setpoint, math.atan2(obs[3], obs[0])   # the heading of R
+        way, climb = obs[-3:-1], obs[-1]
+        sees = obs[self.blind_at] != 0.0
+        if sees:                                              # the flow deck's velocity and climb rate
+            v, vz = self.fused_velocity(obs, yaw), 0.0 if self.climb is None else (climb - self.climb) / self.dt
+        else:                                                 # blind: the rays' rates, where they see
+            rates, seen = obs[self.rates_at:self.rates_at + 6], obs[15:21] < SEEN   # +x -x +y -y up down
+            pick = lambda k, fallback: -rates[k] if seen[k] else rates[k + 1] if seen[k + 1] else fallback
+            v, vz = np.array([pick(0, sp[0]), pick(2, sp[1])]), pick(4, sp[2])
+        self.climb = climb
+        self.ref[2] = self.ref[2] + self.dt * sp[2] if sees else climb   # the climb held moves with the stick
+        climb_error = climb - self.ref[2]
+        if not sees or sp[:2] @ sp[:2] > MOVING ** 2:        # flying the stick across: hold where it is now
+            self.ref[:2] = turn(way, yaw)
+            return self.pid(obs, TRACK_GAIN / HOLD_PD["d"] * (v - sp[:2]), vz - sp[2], np.array([0.0, 0.0, climb_error]))
+        self.ref[:2] *= self.leak
+        return self.pid(obs, v, vz - sp[2], np.array([*(way - turn(self.ref[:2], -yaw)), climb_error]))
+
+    def get_state(self):
+        arrays = {"ref": self.ref, "late": self.late, "gyro": self.gyro, "v": self.v}
+        return dict(super().get_state(), **{k: None if x is None else np.asarray(x).tolist() for k, x in arrays.items()})
+
+    def set_state(self, state):
+        super().set_state(state)
+        for k in ("ref", "late", "gyro", "v"):
+            setattr(self, k, None if state[k] is None else np.array(state[k], float))
+
+
+def track_pd(env):
+    """The TrackPD of env (whose observation hold_problem accepts, with range_rate among its inputs)."""
+    return TrackPD(env.dt, flow_valid_at(env), block_at(env, "range_rate"), env.sensors.keep, env.sensors.keep_pos)

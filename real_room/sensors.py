@@ -1,7 +1,8 @@
 """The real room's extra inputs, past the improved preset's memory: the optical-flow deck, the
 velocity over the floor it gives, the way and the climb it says the drone has made since its
 start, and each rangefinder's smoothed rate (obs_extras "flow", "flow_velocity",
-"flow_position", "flow_climb", "range_rate"; the robust preset has them all). The flow velocity
+"flow_position", "flow_climb", "range_rate"; the robust preset has them all); and the pilot's
+command, (forward, left, up) m/s in the heading frame (obs_extras "command", real_room/commanded.py). The flow velocity
 leaves out the gyro's bias, estimated as the attitude estimate sees it (body_rate).
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
@@ -12,8 +13,9 @@ import math
 
 import env as quadenv
 
-NAMES = ("range_rate", "flow", "flow_velocity", "flow_position", "flow_climb")
+NAMES = ("command", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb")
 NEEDS = {"flow_velocity": "flow", "flow_position": "flow_velocity", "flow_climb": "flow"}   # block: what it reads
+COMMAND_LIMIT = (2.0, 0.5)   # m/s: a pilot's command, (forward, left) at most 2 m/s across, up within 0.5
 RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
 HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
 BIAS_TIME = 2.0         # s, the gyro's bias is the gyro less R's turn averaged over 2 s (an
@@ -99,18 +101,21 @@ class Sensors:
         d = env.data   # views made once (they follow every step): the body's R, qpos, qvel
         self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
         self.n = n
-        self.sizes = {"range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2, "flow_position": 2,
-                      "flow_climb": 1}
+        self.sizes = {"command": 3, "range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2,
+                      "flow_position": 2, "flow_climb": 1}
         far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
-        self.bounds = {"range_rate": ([-rate] * n, [rate] * n),
+        across, up = COMMAND_LIMIT
+        self.bounds = {"command": ([-across, -across, -up], [across, across, up]),
+                       "range_rate": ([-rate] * n, [rate] * n),
                        "flow": ([-FLOW_MAX_RATE, -FLOW_MAX_RATE, 0.0, 0.0],
                                 [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
                        "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2),
                        "flow_position": ([-far] * 2, [far] * 2),
                        "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1])}
-        self.scale = {"range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
+        self.scale = {"command": [across, across, up], "range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
                       "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0]}
+        self.command = [0.0, 0.0, 0.0]   # the pilot's (real_room/commanded.py sets it), not the episode's
         self.reset()
 
     def reset(self):
@@ -125,6 +130,8 @@ class Sensors:
     def block(self, name, env, delta, imu):
         """One block of the observation, a list; delta (n floats): each range's change since the
         last decision, imu (6 floats): the accelerometer and gyro as reported."""
+        if name == "command":                          # the pilot's stick as it stands now
+            return list(self.command)
         if name == "flow":                             # a sensor, one decision late
             now = self.flow_now(env)
             self.seen, self.flow = (now if self.flow is None else self.flow), now
@@ -176,9 +183,10 @@ class Sensors:
         """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
         return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
                 "flow_position": self.pos, "flow_climb": [self.z0, self.climb],
-                "gyro_bias": [self.bias, self.R_prev]}
+                "gyro_bias": [self.bias, self.R_prev], "command": list(self.command)}
 
     def set_state(self, state):
         self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
         self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
         self.bias, self.R_prev = state["gyro_bias"]
+        self.command = state["command"]

@@ -182,6 +182,7 @@ class World:
         if not float(hold_weight) >= 0.0:
             raise ValueError(f"hold_weight must be >= 0, got {hold_weight}")
         self.hold, self.home = float(hold_weight), [0.0, 0.0, 0.0]
+        self.pinned = []                    # pillar centres the next episode puts first (a pilot's)
 
     def compile(self, spec):
         """The model of spec, with what these ranges need: each rotor a first-order lag on its
@@ -224,8 +225,10 @@ class World:
         """Draw this episode's world (after the start state, from env's generator) into env."""
         self.home = env.data.qpos[:3].tolist()    # where hold_penalty measures from
         self.episode = sample_world(env.np_random, self.ranges)
-        self.episode["pillars"] = place_pillars(env.np_random, self.episode["pillar_radii"],
-                                                self.episode["room"], env.data.qpos[:2])
+        radii, pinned, self.pinned = self.episode["pillar_radii"], self.pinned, []
+        pinned = [list(c) for c in pinned[:len(radii)]]     # where a pilot asked for them, the rest drawn
+        self.episode["pillars"] = pinned + place_pillars(env.np_random, radii[len(pinned):],
+                                                         self.episode["room"], env.data.qpos[:2])
         self.apply(env)
         env.half_width = self.episode["room"]
         env.data.act[:] = quadenv.HOVER_COMMAND   # lagged rotors start at hover (empty without a lag)
