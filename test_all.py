@@ -2261,25 +2261,37 @@ def c_memory(library, e):
     return (lambda: lib.quad_memory_reset(ctypes.addressof(m))), observe
 
 
-def test_quad_policy_header_declares_only_the_sizes_and_the_function_and_names_its_checkpoint(c_exports):
+def test_quad_policy_header_declares_only_the_function_and_quad_params_holds_macros_naming_its_checkpoint(c_exports):
     import re
+    from tools import export
     # by hand: sum over layers of n_in n_out + n_out; float 4 bytes each; int8 1 byte a weight,
     # float biases, one float scale per matrix
     improved = 47 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                       # 7,492
     robust = 70 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4                         # 8,964
     expect = {"improved": (47, improved, 4 * improved, 47 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3),
               "robust": (70, robust, 4 * robust, 70 * 64 + 64 * 64 + 64 * 4 + 4 * 132 + 4 * 3)}
+    def code_of(text):   # the lines of C, comments left out
+        return [line.strip() for line in re.sub(r"/\*.*?\*/", "", text, flags=re.S).splitlines() if line.strip()]
     for name, (agent, e, built) in c_exports.items():
         S, parameters, float_bytes, int8_bytes = expect[name]
         header = (built["float"][0] / "quad_policy.h").read_text()
-        code = [line.strip() for line in re.sub(r"/\*.*?\*/", "", header, flags=re.S).splitlines() if line.strip()]
-        assert code == ["#ifndef QUAD_POLICY_H", "#define QUAD_POLICY_H", f"#define QUAD_POLICY_OBS_DIM {S}",
-                        "#define QUAD_POLICY_ACT_DIM 4", "void quad_policy(const float obs[QUAD_POLICY_OBS_DIM], "
-                        "float action[QUAD_POLICY_ACT_DIM]);", "#endif"]
-        assert f"pretrained/{name}.npz" in header and f"parameters:   {parameters:,} " in header
-        assert f"{float_bytes:,} bytes as float32" in header and 'action="hover"' in header
-        assert f"{int8_bytes:,} bytes as int8" in (built["int8"][0] / "quad_policy.h").read_text()
+        assert code_of(header) == ["#ifndef QUAD_POLICY_H", "#define QUAD_POLICY_H", '#include "quad_params.h"',
+                                   "void quad_policy(const float obs[QUAD_POLICY_OBS_DIM], "
+                                   "float action[QUAD_POLICY_ACT_DIM]);", "#endif"]
+        params = (built["float"][0] / "quad_params.h").read_text()         # the one file written, not copied
+        code = code_of(params)
+        assert code[:2] == ["#ifndef QUAD_PARAMS_H", "#define QUAD_PARAMS_H"] and code[-1] == "#endif"
+        numbers = r"[-\w., \\]+"                  # numbers, macros' names, commas, a line continued
+        assert all(re.fullmatch(rf"(#define QUAD_\w+ )?{numbers}", line) for line in code[2:-1])   # no code
+        defines = [line.split()[1:3] for line in code if line.startswith("#define")]
+        assert ["QUAD_POLICY_OBS_DIM", str(S)] in defines and ["QUAD_POLICY_ACT_DIM", "4"] in defines
+        assert f"pretrained/{name}.npz" in params and f"parameters:   {parameters:,} " in params
+        assert f"{float_bytes:,} bytes as float32" in params and 'action="hover"' in params
+        assert f"{int8_bytes:,} bytes as int8" in (built["int8"][0] / "quad_params.h").read_text()
         for folder, _ in built.values():
+            for copied in folder.glob("quad_*.[ch]"):     # the rest is tools/c/ as it is
+                if copied.name != "quad_params.h":
+                    assert copied.read_text() == open(os.path.join(export.C_SOURCES, copied.name)).read(), copied
             source = re.sub(r"/\*.*?\*/", "", (folder / "quad_policy.c").read_text(), flags=re.S)
             assert re.findall(r"#include .*", source) == ["#include <math.h>", '#include "quad_policy.h"']
             file_scope = re.findall(r"^(?!static const |static void |void quad_policy\()\w.*", source, flags=re.M)
@@ -2343,7 +2355,8 @@ def test_quad_policy_in_c_equals_ddpg_act_for_each_output_kind_of_the_actor(tmp_
         agent.save(path)
         agent, e = export.load_agent(path)
         files = export.write_export(agent, e, path, str(tmp_path / out))
-        c = export.c_policy(compile_or_fail(files[1:2], tmp_path / f"{out}.so"), 29, 4)
+        sources = [f for f in files if f.endswith(".c")]                   # quad_policy.c alone: no memory
+        c = export.c_policy(compile_or_fail(sources, tmp_path / f"{out}.so"), 29, 4)
         s = obs + rng.normal(0.0, 0.1, obs.shape)         # (50, 29)
         acted = np.array([agent.act(o) for o in s])
         assert np.abs(np.array([c(o) for o in s]) - acted).max() < 1e-5, out

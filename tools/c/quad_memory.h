@@ -1,0 +1,44 @@
+/* quad_memory.h: the memory inputs of quad_policy's observation, built from the sensors and
+   the last command as env.py (QuadEnv._observation: prev_action, range_delta) and
+   real_room/sensors.py (Sensors.block: range_rate, flow, flow_velocity, flow_position,
+   flow_climb) build them. Which blocks the policy reads, and where each sits in its
+   observation, quad_params.h says (QUAD_<BLOCK>_AT).
+
+   At the start of a flight quad_memory_reset(&m); then each decision
+       quad_memory_observe(&m, base, prev_action, obs);  quad_policy(obs, action);
+   and send action to the rotors (a residual policy: quad_hold_command's rotor, quad_hold.h),
+   keeping what was sent as the next prev_action. */
+#ifndef QUAD_MEMORY_H
+#define QUAD_MEMORY_H
+
+#include "quad_policy.h"
+
+#define QUAD_MEMORY_RANGES QUAD_RANGES                   /* the rangefinders, m */
+#define QUAD_MEMORY_PAPER_DIM (15 + QUAD_MEMORY_RANGES)  /* the paper's s: R (9), acceleration (3),
+                                                            angular velocity (3), ranges */
+#define QUAD_MEMORY_FLOW QUAD_FLOW   /* the flow deck's flow x, y (rad/s), height (m), valid; or 0 */
+#define QUAD_MEMORY_BASE_DIM (QUAD_MEMORY_PAPER_DIM + QUAD_MEMORY_FLOW)  /* what the sensors give */
+
+struct quad_memory {
+    float ranges_prev[QUAD_MEMORY_RANGES];  /* the ranges reported at the last decision, m */
+    float rate[QUAD_MEMORY_RANGES];         /* range_rate: each range's low-passed rate, m/s */
+    float flow_v[2];                        /* flow_velocity: the low-passed velocity, m/s */
+    float pos[2];                           /* flow_position: the way since the start, world frame, m */
+    float z0, climb;                        /* flow_climb: the first valid height, the climb since, m */
+    int started, z0_seen;                   /* 0 until the first decision, the first valid height */
+    float bias[3];                          /* flow_velocity: the gyro's bias (track_bias), rad/s */
+    float R_prev[9];                        /* and R at the last decision, row-major */
+    int R_prev_seen;                        /* 0 until R is seen once: no turn to measure yet */
+};
+
+void quad_memory_reset(struct quad_memory *m);
+
+/* base: the first QUAD_MEMORY_PAPER_DIM entries of env.QuadEnv.step's observation as the
+   sensors read them, then, with a flow block, the flow deck's own reading (4);
+   prev_action: what was sent at the last decision, quad_policy's action (for a residual
+   policy quad_hold_command's rotor commands), a null pointer at the first (hover);
+   obs: the whole observation, for quad_policy. */
+void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BASE_DIM],
+                         const float prev_action[QUAD_POLICY_ACT_DIM], float obs[QUAD_POLICY_OBS_DIM]);
+
+#endif
