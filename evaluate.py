@@ -41,11 +41,12 @@ def make_env(residual=0.0, **kwargs):
     """The environment that env_kwargs describe (a checkpoint's agent.env_kwargs, or a config's):
     QuadEnv(**kwargs) with the Sensors its obs_extras need (none: the paper's inputs); with a
     residual, the agent's action a correction on the flow deck's hold (real_room/residual.py);
-    with reward="commanded", commanded flight (real_room/commanded.py)."""
+    with reward="commanded", commanded flight (real_room/commanded.py; its residual corrects the
+    rule-based filter's setpoint)."""
     extras, commanded = kwargs.get("obs_extras", ()), kwargs.get("reward") == "commanded"
     kwargs = dict(kwargs, reward="improved") if commanded else kwargs   # its own reward replaces this one
     env = quadenv.QuadEnv(**kwargs, sensors=sensors.Sensors(extras) if set(extras) & set(sensors.NAMES) else None)
-    return CommandedEnv(env) if commanded else ResidualEnv(env, residual) if residual else env
+    return CommandedEnv(env, residual) if commanded else ResidualEnv(env, residual) if residual else env
 
 
 def load_agent(path):

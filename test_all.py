@@ -3065,7 +3065,7 @@ def test_the_filter_caps_the_speed_toward_a_wall_at_its_stopping_speed_and_lets_
 
 
 def test_the_pd_flies_the_command_and_holds_at_zero():
-    e = commanded_env()
+    e = commanded_env(residual=0.0)
     obs, info = e.reset(seed=0, options={"command": [1.0, 0.0, 0.0], "pos": [-3.0, 0.0, 2.5], **STILL,
                                          "quat": quadenv.yaw_quat(0.4)})
     for _ in range(75):                        # 1.5 s at 1 m/s forward, in the heading of yaw 0.4
@@ -3084,7 +3084,7 @@ def test_the_pd_flies_the_command_and_holds_at_zero():
 def test_at_a_wall_the_pd_alone_crashes_and_behind_the_filter_stops_short(speed):
     from real_room import commanded
     for controller, crashes in ((commanded.as_is, True), (commanded.filtered, False)):
-        e = commanded_env()
+        e = commanded_env(residual=0.0)              # the setpoint the command, moved by the controller alone
         obs, info = e.reset(seed=2, options={"command": [speed, 0.0, 0.0], "pos": [1.0, 0.0, 2.5], **STILL,
                                              "quat": LEVEL})
         act, closest = controller(e), 9.0
@@ -3094,6 +3094,22 @@ def test_at_a_wall_the_pd_alone_crashes_and_behind_the_filter_stops_short(speed)
             if crashed:
                 break
         assert crashed == crashes and (crashes or 0.3 < closest < 1.5), (controller, closest)
+
+
+def test_a_commanded_residual_of_zero_action_flies_as_the_filter_does():
+    from real_room import commanded
+    alone, corrected = commanded_env(residual=0.0), commanded_env(residual=0.5)
+    start = {"command": [1.5, 0.5, 0.0], "pos": [2.0, 1.0, 2.5], **STILL, "quat": quadenv.yaw_quat(0.3)}
+    obs_a, _ = alone.reset(seed=3, options=start)
+    obs_c, _ = corrected.reset(seed=3, options=start)
+    act = commanded.filtered(alone)
+    for _ in range(150):                       # 3 s at the +x wall: the filter by hand, and the residual's base
+        obs_a, r_a, *_ = alone.step(act(obs_a))
+        obs_c, r_c, *_ = corrected.step(np.zeros(3))
+        assert np.allclose(obs_a, obs_c, rtol=0, atol=1e-9)
+    a = np.array([1.0, -0.4, 0.2])
+    base = corrected.setpoint(np.zeros(3))
+    assert corrected.setpoint(a) == pytest.approx(base + 0.5 * a) and corrected.kwargs()["residual"] == 0.5
 
 
 def test_a_commanded_episode_saved_mid_flight_continues_bit_for_bit(tmp_path):

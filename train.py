@@ -44,8 +44,10 @@ SETTINGS = {
                               "over the floor and min((z - z_start)^2, 4 m^2) in height, per decision (0: none)"),
     "obs_extras": ("", "prev_action,range_delta",
                    f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
-    "residual": (0.0, 0.0, "the agent's action corrects the flow deck's hand-written hold "
-                           "(controllers/pd.py: HoldPD) by up to this much of u on each rotor (0: the agent flies alone)"),
+    "residual": (0.0, 0.0, "the agent's action corrects a hand-written controller by up to this much: "
+                           "of u on each rotor, on the flow deck's hold (controllers/pd.py: HoldPD); with reward "
+                           "commanded, m/s on the rule-based filter's setpoint (controllers/prevention.py); 0: the "
+                           "agent flies alone"),
     "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from "
                                     "(real_room/world.py: WORLDS): nominal (the paper's) or real-room"),
     # the agent, Table I, Fig. 4, 5
@@ -114,8 +116,8 @@ ROBUST = dict(IMPROVED, world="real-room",  # wind, gusts, mass, thrust, lag, no
 # the rays see (real_room/commanded.py), trained on the pilots of commanded.PILOTS
 COMMANDED = dict(ROBUST, reward="commanded",  # its own reward: tracking, clearance, the crash
                  obs_extras="command,range_rate,flow,flow_velocity,flow_position,flow_climb",
-                 residual=0.0, hold_weight=0.0,   # the agent's action is the setpoint's move, not the rotors'
-                 confirm_starts=0, episodes=2000)
+                 residual=0.5,     # m/s: a correction on the rule-based filter's setpoint, not the rotors'
+                 hold_weight=0.0, confirm_starts=0, episodes=2000)
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST, "commanded": COMMANDED}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
 CONFIRM_SEED = 60_000      # confirmation start i uses seed 60000 + i: nor validation's

@@ -4,12 +4,13 @@ real_room/commanded_eval.py flies the evaluation of RESULTS.md.
 
 CommandedEnv wraps a QuadEnv of the real room: the command joins the observation (real_room/
 sensors.py's "command" block) and controllers/pd.py's TrackPD flies a velocity setpoint. The
-agent's action a in [-1, 1]^3 moves the setpoint away from the command,
+agent's action a in [-1, 1]^3 moves the setpoint away from the command, on its own or as a
+correction of up to `residual` m/s on the rule-based filter's (controllers/prevention.py):
 
-    setpoint = command + SETPOINT_REACH * a,
+    setpoint = command + SETPOINT_REACH * a,        or     setpoint = prevent(command) + residual * a,
 
 so an agent whose actions are near 0 (ddpg_numpy's actor at its start) flies the command as it
-is, into any wall; what keeps it off is what it learns. The reward (commanded_terms) pays for
+is, into any wall, or as the filter flies it. The reward (commanded_terms) pays for
 each decision flown, charges the squared error between the drone's velocity and the command
 (tracking), each ray nearer than 1 m (clearance, growing without bound at contact) and the size
 of the correction; a contact ends the episode at -penalty. In training a pilot of PILOTS flies
@@ -121,16 +122,20 @@ def commanded_problem(env):
 
 class CommandedEnv:
     """env (a QuadEnv that commanded_problem accepts) flown by TrackPD at the command the
-    observation holds, moved by the agent's action (3,). set_command(c) sets the command, which
-    holds until changed; reset(options={"command": c}) starts with one (default: a training
-    pilot's, drawn from PILOTS; "pilot": "none" keeps the command fixed)."""
+    observation holds (with a residual, filtered), moved by the agent's action (3,).
+    set_command(c) sets the command, which holds until changed; reset(options={"command": c})
+    starts with one (default: a training pilot's, drawn from PILOTS; "pilot": "none" keeps the
+    command fixed)."""
 
-    def __init__(self, env):
+    def __init__(self, env, residual=0.0):
         reason = commanded_problem(env)
         if reason:
             raise ValueError(reason)
+        if not 0.0 <= float(residual) <= 2.0:
+            raise ValueError(f"residual must be in [0, 2] m/s, got {residual}")
         self.env, self.track, self.obs, self.pilot = env, pd.track_pd(env), None, None
-        self.command_at = pd.block_at(env, "command")
+        self.residual, self.command_at = float(residual), pd.block_at(env, "command")
+        self.prevent = filtered(self) if residual else None      # the rule-based filter, as an action
         self.act_dim = 3
         self.action_space = quadenv.Box(-np.ones(3), np.ones(3))
 
@@ -172,9 +177,12 @@ class CommandedEnv:
         return self.obs, info
 
     def setpoint(self, a):
-        """The velocity setpoint TrackPD flies: the command the observation holds, moved by a."""
-        command = self.obs[self.command_at:self.command_at + 3]
-        return command + SETPOINT_REACH * np.clip(a, -1.0, 1.0)
+        """The velocity setpoint TrackPD flies: the command the observation holds, moved by a, or
+        the filter's setpoint corrected by a."""
+        command, a = self.obs[self.command_at:self.command_at + 3], np.clip(a, -1.0, 1.0)
+        if self.prevent is None:
+            return command + SETPOINT_REACH * a
+        return command + SETPOINT_REACH * self.prevent(self.obs) + self.residual * a
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)
@@ -195,7 +203,7 @@ class CommandedEnv:
                                     np.zeros(3), np.zeros(3), 0.0))
 
     def kwargs(self):
-        return dict(self.env.kwargs(), reward="commanded")
+        return dict(self.env.kwargs(), reward="commanded", residual=self.residual)
 
     def get_state(self):
         return dict(self.env.get_state(), track=self.track.get_state(), pilot=self.pilot and self.pilot.get_state())

@@ -152,11 +152,13 @@ def commanded_test(controllers, flights=FLIGHTS, rows=tuple(ROWS)):
 
 
 def controllers_of(names, agent):
-    """{name: (factory, env kwargs)}: the baselines fly the policy's own environment."""
-    kwargs, env = agent.env_kwargs, evaluate.make_env(**agent.env_kwargs)
-    makers = {"pd": lambda seed: commanded.as_is(env), "filter": lambda seed: commanded.filtered(env),
-              "policy": lambda seed: evaluate.agent_controller(agent)}
-    return {name: (makers[name], kwargs) for name in names}
+    """{name: (factory, env kwargs)}: the baselines fly the policy's environment with no learned
+    residual, the setpoint the command as it is or as the filter caps it."""
+    own = dict(agent.env_kwargs, residual=0.0)
+    env = evaluate.make_env(**own)
+    makers = {"pd": (lambda seed: commanded.as_is(env), own), "filter": (lambda seed: commanded.filtered(env), own),
+              "policy": (lambda seed: evaluate.agent_controller(agent), agent.env_kwargs)}
+    return {name: makers[name] for name in names}
 
 
 def cell_text(cell):
