@@ -1600,7 +1600,7 @@ def test_gymnasium_sync_vector_env_seeds_each_copy_and_autoresets():
         obs, _ = v.reset(seed=[21, 22])
         assert obs.shape == (2, refs[0].obs_dim) and obs.dtype == np.float64
         assert np.array_equal(obs, [r.reset(seed=s)[0] for r, s in zip(refs, (21, 22))])
-        hover = np.full((2, 4), quadenv.HOVER_COMMAND if k == 1 else 0.0, np.float32)
+        hover = np.full((2, *v.single_action_space.shape), quadenv.HOVER_COMMAND if k == 1 else 0.0, np.float32)
         for step in range(n):
             obs, rew, term, trunc, _ = v.step(hover)
             assert np.array_equal(obs, [r.step(hover[0])[0] for r in refs])
@@ -3038,11 +3038,14 @@ def test_the_commanded_reward_by_hand():
     from real_room import commanded
     info = {"vel": np.array([0.0, 1.0, 0.2]), "yaw": math.pi / 2, "collided": False,   # heading +y: forward 1
             "ranges": [3.0] * 12 + [0.5, 2.0]}
-    terms = commanded.commanded_terms(info, np.array([0.6, 0.0, 0.0]), np.array([0.5, 0.0, -0.5]), 50.0)
+    terms = commanded.commanded_terms(info, np.array([0.6, 0.0, 0.0]), np.array([0.5, 0.0, -0.5]),
+                                      np.array([0.5, 0.2, 0.0]), 50.0)
     assert terms["tracking"] == pytest.approx(-0.25 * (0.4 ** 2 + 0.2 ** 2))   # (1 - 0.6, 0, 0.2)
     assert terms["clearance"] == pytest.approx(-0.2 * (1 / 0.5 - 1))           # one ray under 1 m
     assert terms["correction"] == pytest.approx(-0.02 * 0.5) and terms["alive"] == 1.0
-    assert commanded.commanded_terms(dict(info, collided=True), np.zeros(3), np.zeros(3), 50.0)["collision"] == -50.0
+    assert terms["correction_change"] == pytest.approx(-0.1 * (0.2 ** 2 + 0.5 ** 2))
+    z = np.zeros(3)
+    assert commanded.commanded_terms(dict(info, collided=True), z, z, z, 50.0)["collision"] == -50.0
 
 
 def test_the_filter_caps_the_speed_toward_a_wall_at_its_stopping_speed_and_lets_it_slide():

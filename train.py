@@ -116,8 +116,9 @@ ROBUST = dict(IMPROVED, world="real-room",  # wind, gusts, mass, thrust, lag, no
 # the rays see (real_room/commanded.py), trained on the pilots of commanded.PILOTS
 COMMANDED = dict(ROBUST, reward="commanded",  # its own reward: tracking, clearance, the crash
                  obs_extras="command,range_rate,flow,flow_velocity,flow_position,flow_climb",
-                 residual=0.5,     # m/s: a correction on the rule-based filter's setpoint, not the rotors'
-                 hold_weight=0.0, confirm_starts=0, episodes=2000)
+                 residual=0.25,    # m/s: a correction on the rule-based filter's setpoint (0.5 flew worse)
+                 hold_weight=0.0, confirm_starts=0,
+                 episodes=1800)    # about 27 minutes on one core
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST, "commanded": COMMANDED}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
 CONFIRM_SEED = 60_000      # confirmation start i uses seed 60000 + i: nor validation's

@@ -20,7 +20,8 @@ import numpy as np
 
 import train
 
-IDS = {"QuadRoom-v0": "paper", "QuadRoomImproved-v0": "improved", "QuadRoomRobust-v0": "robust"}   # id: preset
+IDS = {"QuadRoom-v0": "paper", "QuadRoomImproved-v0": "improved", "QuadRoomRobust-v0": "robust",
+       "QuadRoomCommanded-v0": "commanded"}   # id: preset
 RENDER_MODES = ("human", "rgb_array")
 RENDER_SIZE = (240, 320)   # rgb_array frames (H, W), from quad.xml's chase camera
 
@@ -67,6 +68,10 @@ class QuadRoomEnv(gymnasium.Env):
         if self.render_mode == "human":
             self.render()
         return out
+
+    def set_command(self, command):
+        """QuadRoomCommanded-v0: the pilot's (forward, left, up) m/s from the next observation on."""
+        self.quad.set_command(command)
 
     def render(self):
         """rgb_array: the chase camera's view (H, W, 3) uint8; human: None (the viewer shows it)."""

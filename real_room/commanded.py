@@ -12,8 +12,8 @@ correction of up to `residual` m/s on the rule-based filter's (controllers/preve
 so an agent whose actions are near 0 (ddpg_numpy's actor at its start) flies the command as it
 is, into any wall, or as the filter flies it. The reward (commanded_terms) pays for
 each decision flown, charges the squared error between the drone's velocity and the command
-(tracking), each ray nearer than 1 m (clearance, growing without bound at contact) and the size
-of the correction; a contact ends the episode at -penalty. In training a pilot of PILOTS flies
+(tracking), each ray nearer than 1 m (clearance, growing without bound at contact), the size of
+the correction and its change; a contact ends the episode at -penalty. In training a pilot of PILOTS flies
 each episode. The rule-based way flies the same environment: controllers/prevention.py's filter.
 """
 import math
@@ -28,7 +28,8 @@ SETPOINT_REACH = np.array([2.5, 2.5, 1.0])   # m/s: how far the agent may move t
 WEIGHTS = {"alive": 1.0,           # + per decision flown: a crash costs the future
            "tracking": 0.25,       # x |v - command|^2, m/s, heading frame
            "clearance": 0.2,       # x sum over the rays of max(0, 1 / d - 1 / CLEAR), d in m
-           "correction": 0.02}     # x |a|^2: fly the command as it is where nothing is near
+           "correction": 0.02,     # x |a|^2: fly the command as it is where nothing is near
+           "correction_change": 0.1}   # x |a - a_prev|^2: no jitter
 CLEAR = 1.0                        # m: a ray reading more than this costs nothing
 PILOTS = {"sticks": 0.5, "straight": 0.3, "pillar": 0.1, "vertical": 0.1}   # training: share of episodes
 HOLD_S = (1.0, 3.0)                # s: a stick is held this long before it moves
@@ -51,13 +52,14 @@ def heading_velocity(vel, yaw):
     return np.array([*pd.turn(vel[:2], -yaw), vel[2]])
 
 
-def commanded_terms(info, command, a, penalty, w=WEIGHTS):
+def commanded_terms(info, command, a, a_prev, penalty, w=WEIGHTS):
     """The reward's terms by name, from a step's info (its true velocity, yaw and ranges), the
-    command the action answered and the action a (3,)."""
+    command the action answered and the action a (3,), the last one a_prev."""
     error = heading_velocity(info["vel"], info["yaw"]) - command
     near = sum(max(0.0, 1.0 / max(d, 1e-3) - 1.0 / CLEAR) for d in info["ranges"])
     return {"alive": w["alive"], "tracking": -w["tracking"] * float(error @ error),
             "clearance": -w["clearance"] * near, "correction": -w["correction"] * float(a @ a),
+            "correction_change": -w["correction_change"] * float((a - a_prev) @ (a - a_prev)),
             "collision": -penalty if info["collided"] else 0.0}
 
 
@@ -173,7 +175,8 @@ class CommandedEnv:
         options = {**start, **options} if start else dict({"init": "test"}, **options)
         self.track.reset()
         self.obs, info = self.env.reset(options=options)
-        info["reward_terms"] = commanded_terms(info, self.command, np.zeros(3), self.collision_penalty)
+        self.a_prev = np.zeros(3)
+        info["reward_terms"] = commanded_terms(info, self.command, self.a_prev, self.a_prev, self.collision_penalty)
         return self.obs, info
 
     def setpoint(self, a):
@@ -194,23 +197,26 @@ class CommandedEnv:
         if self.pilot is not None:                           # the stick for the next decision
             self.env.sensors.command = self.pilot.next(self.env.dt).tolist()
         self.obs, _, terminated, truncated, info = self.env.step(np.clip(u, -1.0, 1.0))
-        info["reward_terms"] = terms = commanded_terms(info, command, a, self.collision_penalty)
+        info["reward_terms"] = terms = commanded_terms(info, command, a, self.a_prev, self.collision_penalty)
+        self.a_prev = a
         info["command"] = command
         return self.obs, sum(terms.values()), terminated, truncated, info
 
     def reward_term_names(self):
-        return list(commanded_terms({"vel": np.zeros(3), "yaw": 0.0, "ranges": [], "collided": False},
-                                    np.zeros(3), np.zeros(3), 0.0))
+        z = np.zeros(3)
+        return list(commanded_terms({"vel": z, "yaw": 0.0, "ranges": [], "collided": False}, z, z, z, 0.0))
 
     def kwargs(self):
         return dict(self.env.kwargs(), reward="commanded", residual=self.residual)
 
     def get_state(self):
-        return dict(self.env.get_state(), track=self.track.get_state(), pilot=self.pilot and self.pilot.get_state())
+        return dict(self.env.get_state(), track=self.track.get_state(), pilot=self.pilot and self.pilot.get_state(),
+                    a_prev=self.a_prev.tolist())
 
     def set_state(self, state):
         self.obs = self.env.set_state(state)
         self.track.set_state(state["track"])
+        self.a_prev = np.array(state["a_prev"])
         p = state["pilot"]
         self.pilot = p and Pilot(p["kind"], self.env.np_random, p["command"])
         if self.pilot:

@@ -108,7 +108,8 @@ def flight_numbers(env, row, aim, start, trace, crashed):
         numbers["along_mps"] = abs(along_speed(pos, env.dt, np.array([-aim[1], aim[0]])))
     if ROWS[row][2] == "pillar":
         numbers["closest_m"] = float(min(math.hypot(*(p[:2] - aim)) for p in pos) - env.world.episode["pillar_radii"][0])
-    settled = [k for k, t in enumerate(trace) if t[3] >= 1.0 and clearance(env, t[0]) >= OPEN]
+    settled = [k for k, t in enumerate(trace) if row.startswith("sticks") and t[3] >= 1.0
+               and clearance(env, t[0]) >= OPEN]
     if settled:
         numbers["squared_errors"] = [float(np.sum((vel[k] - command[k]) ** 2)) for k in settled]
     return numbers
@@ -194,9 +195,9 @@ def main(argv=None):
             runs.fail(f"{args.checkpoint}: not a commanded-flight policy (train.py --preset commanded)")
         cells = commanded_test(controllers_of(args.names, agent), args.flights, (args.row,) if args.row else tuple(ROWS))
         width = max(map(len, ROWS)) + 2
-        print(f"{'row':<{width}}" + "".join(f"{n:>36}" for n in args.names))
+        print(f"{'row':<{width}}" + "".join(f"{n:>44}" for n in args.names))
         for row, cell in cells.items():
-            print(f"{row:<{width}}" + "".join(f"{cell_text(cell[n]):>36}" for n in args.names))
+            print(f"{row:<{width}}" + "".join(f"{cell_text(cell[n]):>44}" for n in args.names))
         if args.json:
             runs.write_json(args.json, cells)
         return 0

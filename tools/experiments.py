@@ -23,7 +23,7 @@ import ddpg_numpy as dd
 import env as quadenv
 import evaluate
 from class_kit import silent_bugs
-from real_room import stress
+from real_room import commanded_eval, stress
 from tools import report
 
 IMPROVED = ["--preset", "improved"]
@@ -52,6 +52,9 @@ EXPERIMENTS = {
     "robust-cap-0.5": (ROBUST + ["--residual", "0.5"], (0, 1, 2),
                        "the robust preset with corrections of up to 0.5 of u, not 0.15: does a larger "
                        "correction fly the hardest rows better?"),
+    "commanded": (["--preset", "commanded"], (0, 1, 2),
+                  "commanded flight: a learned correction on the rule-based filter's setpoint "
+                  "(pretrained/commanded.npz is seed 0)"),
     "paper-reward": (EARLIER_STOP + ["--reward", "paper", "--collision-penalty", "5000"], (0, 1),
                      "what if the reward is eq. (10), yaw left out?"),
     "100hz": (EARLIER_STOP + ["--action-repeat", "1"], (0, 1), "why 50 Hz decisions?"),
@@ -192,6 +195,9 @@ def evaluate_run(out, episodes=evaluate.EPISODES, stressed=False):
             cells = stress.stress_test({"agent": (controllers["agent"][0], agent.env_kwargs)},
                                        stress.STRESS_FLIGHTS, quadenv.MAX_STEPS)
             result[which]["stress"] = {condition: row["agent"] for condition, row in cells.items()}
+        if agent.env_kwargs.get("reward") == "commanded" and which == "best":   # and the commanded test
+            cells = commanded_eval.commanded_test(commanded_eval.controllers_of(["policy"], agent))
+            result[which]["commanded"] = {row: cell["policy"] for row, cell in cells.items()}
     return result
 
 

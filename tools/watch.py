@@ -24,6 +24,8 @@ import mujoco
 import env as quadenv
 import evaluate
 import figures
+from real_room import sensors
+from real_room import world as quadworld
 
 # the viewer's camera tracks the drone from 5 m away and 30 deg above: the floor and walls behind it
 VIEWER_CAMERA = {"distance": 5.0, "elevation": -30.0, "azimuth": 135.0}   # m, deg, deg
@@ -99,31 +101,92 @@ def open_renderer(model, height, width):
         runs.fail(f"--gif needs an OpenGL context (try MUJOCO_GL=egl or osmesa): {type(e).__name__}")
 
 
-def save_gif(make, env, seed, options, path, fps=25):
-    """A GIF of one flight from the chase camera; needs an OpenGL context (MUJOCO_GL=egl)."""
+def draw_rays(scene, env, ranges):
+    """Each rangefinder's ray into the scene, from its site to what it hits (ranges (n,) m, the
+    truth): red under 1 m (eq. (8)'s -14), green nearer than its 3 m cut-off, grey beyond."""
+    for name, d in zip(quadenv.LAYOUTS[env.layout], ranges):
+        site = env.model.site(name).id
+        start, way = env.data.site_xpos[site], env.data.site_xmat[site].reshape(3, 3)[:, 2]
+        if scene.ngeom >= scene.maxgeom:
+            return
+        color = [0.9, 0.1, 0.1, 1] if d < 1.0 else [0.1, 0.8, 0.2, 1] if d < 2.9 else [0.6, 0.6, 0.6, 0.4]
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.zeros(9),
+                            np.array(color, np.float32))
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, 3.0, start, start + d * way)
+        geom.rgba[:] = color
+        scene.ngeom += 1
+
+
+def save_gif(make, env, seed, options, path, fps=25, pilot=None):
+    """A GIF of one flight from the chase camera, the rays drawn; pilot(t, env): the commands of a
+    scripted pilot (commanded flight). Needs an OpenGL context (MUJOCO_GL=egl)."""
     from PIL import Image
     renderer = open_renderer(env.model, 240, 320)
-    controller, (obs, _) = make(seed), env.reset(seed=seed, options=options)
+    own_rays = mujoco.MjvOption()
+    own_rays.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0       # drawn by draw_rays, coloured
+    controller, (obs, info) = make(seed), env.reset(seed=seed, options=options)
     frames, every = [], max(1, round(1 / (fps * env.dt)))
     for k in range(10**9):
-        obs, _, terminated, truncated, _ = env.step(controller(obs))
+        if pilot:
+            pilot(k * env.dt, env)
+        obs, _, terminated, truncated, info = env.step(controller(obs))
         if k % every == 0:
-            renderer.update_scene(env.data, camera="chase")
+            renderer.update_scene(env.data, camera="chase", scene_option=own_rays)
+            draw_rays(renderer.scene, env, info["ranges"])
             frames.append(Image.fromarray(renderer.render()))
-        if terminated or truncated:
+        if terminated or truncated or (pilot and k * env.dt >= PILOT_SECONDS):
             break
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=1000 // fps, loop=0)
     return path
 
 
+# the GIF's scripted pilot of commanded flight: at the +x wall, then back at a pillar behind the start
+PILOT_START = {"pos": [1.0, 0.0, 2.5], "vel": [0, 0, 0], "angvel": [0, 0, 0], "quat": [1.0, 0, 0, 0], "pilot": "none"}
+PILLAR = [-2.2, 0.0]      # m: the pillar the pilot flies back at
+PILOT_SECONDS = 14.0
+
+
+def wall_then_pillar(t, env):
+    """1 m/s at the +x wall for 6 s, then 1 m/s back at the pillar (heading +x: forward is +x)."""
+    env.set_command([1.0, 0.0, 0.0] if t < 6.0 else [-1.0, 0.0, 0.0])
+
+
+# the viewer's keyboard pilot of commanded flight (GLFW key codes): arrows forward, back, left,
+# right; Page Up and Page Down up and down; space lets go of the stick
+KEYS = {265: (0.5, 0, 0), 264: (-0.5, 0, 0), 263: (0, 0.5, 0), 262: (0, -0.5, 0), 266: (0, 0, 0.25),
+        267: (0, 0, -0.25)}
+STOP = 32
+
+
+def keyboard_pilot(env):
+    """key_callback(keycode) for MuJoCo's viewer: each arrow or page key moves the stick one step,
+    within the command's limits; space lets go. The command holds until the next key."""
+    def press(keycode):
+        if keycode == STOP:
+            env.set_command([0.0, 0.0, 0.0])
+        elif keycode in KEYS:
+            command = env.command + KEYS[keycode]
+            across, up = sensors.COMMAND_LIMIT
+            command[:2] *= min(1.0, across / max(1e-9, np.hypot(*command[:2])))
+            command[2] = np.clip(command[2], -up, up)
+            env.set_command(command)
+    return press
+
+
 def play_in_viewer(make, env, scenario, name):
     """Fly episode after episode in MuJoCo's interactive viewer, in real time: the camera
     follows the drone (the mouse still turns and zooms it), the rangefinder rays are drawn,
-    and MuJoCo's side panels start hidden (Tab and Shift+Tab show them)."""
+    and MuJoCo's side panels start hidden (Tab and Shift+Tab show them). A commanded-flight
+    policy flies the keyboard's command (keyboard_pilot)."""
     import mujoco.viewer
+    piloted = hasattr(env, "set_command")
     print(f"viewer: {name} controller, {scenario} starts; close the window to stop")
-    with mujoco.viewer.launch_passive(env.model, env.data, show_left_ui=False,
-                                      show_right_ui=False) as view:
+    if piloted:
+        print("pilot: arrows forward, back, left, right (0.5 m/s a press), Page Up / Page Down up and "
+              "down, space to let go")
+    with mujoco.viewer.launch_passive(env.model, env.data, show_left_ui=False, show_right_ui=False,
+                                      key_callback=keyboard_pilot(env) if piloted else None) as view:
         view.opt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 1
         view.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         view.cam.trackbodyid = env.model.body("quad").id
@@ -133,7 +196,8 @@ def play_in_viewer(make, env, scenario, name):
         while view.is_running():
             seed = (evaluate.TEST_SEEDS if scenario == "test" else evaluate.WALL_SEEDS) + episode
             controller = make(seed)
-            obs, _ = env.reset(seed=seed, options=evaluate.start_options(scenario, seed))
+            options = evaluate.start_options(scenario, seed)
+            obs, _ = env.reset(seed=seed, options=dict(options, pilot="none") if piloted else options)
             start, done, terminated = time.perf_counter(), False, False
             while view.is_running() and not done:
                 # step until the flight catches up with the clock, then show it: real time
@@ -142,6 +206,8 @@ def play_in_viewer(make, env, scenario, name):
                     obs, _, terminated, truncated, _ = env.step(controller(obs))
                     done = terminated or truncated
                 caption = f"{name}, {figures.SCENARIO_TITLES[scenario]}\nseed {seed}, t = {env.t * env.dt:.1f} s"
+                if piloted:
+                    caption += "\ncommand (forward, left, up) " + ", ".join(f"{c:+.2f}" for c in env.command) + " m/s"
                 view.set_texts((None, None, caption + (", crashed" if terminated else ""), None))
                 view.sync()
                 time.sleep(max(0.0, start + env.t * env.dt - time.perf_counter()))
@@ -193,6 +259,12 @@ def main(argv=None):
         if args.viewer:
             return play_in_viewer(make, env, args.scenario, name)
         seed = evaluate.TEST_SEEDS if args.scenario == "test" else evaluate.WALL_SEEDS
+        if hasattr(env, "set_command"):   # commanded flight: the scripted pilot, at a wall and at a pillar
+            env = evaluate.make_env(**env.kwargs(), world=quadworld.World({"pillars": 1, "pillar_radius": 0.2}))
+            env.world.pinned = [PILLAR]
+            path = save_gif(make, env, seed, PILOT_START, args.gif, pilot=wall_then_pillar)
+            print(f"wrote {path} ({name}: a pilot at the +x wall, then back at a pillar; rays red under 1 m)")
+            return 0
         path = save_gif(make, env, seed, evaluate.start_options(args.scenario, seed), args.gif)
         print(f"wrote {path} ({name}, first {args.scenario} episode)")
         return 0
