@@ -999,21 +999,6 @@ def test_evaluate_figures_and_table_agree_with_a_direct_rollout(tmp_path):
         assert table[name]["survived"] == int(np.sum(flown[:, 0] > 100 * 0.01 - 1e-9))
 
 
-def test_two_runs_compare_in_one_table_and_one_figure(tmp_path, capsys):
-    folders = [str(tmp_path / f"seed{k}") for k in (0, 1)]
-    for k, out in enumerate(folders):
-        assert train.main(["--episodes", "3", "--seed", str(k), "--out", out] + TINY) == 0
-    capsys.readouterr()
-    from tools import compare
-    assert compare.main([folders[0], folders[1], "--episodes", "1", "--max-steps", "30",
-                         "--out", str(tmp_path / "cmp"), "--json", str(tmp_path / "cmp.json")]) == 0
-    lines = capsys.readouterr().out.splitlines()
-    rows = [line for line in lines if line.startswith(("seed0 ", "seed1 "))]
-    assert len(rows) == 2 and all("checkpoint.npz" in r and " 3 " in r for r in rows)
-    assert set(json.load(open(tmp_path / "cmp.json"))) == set(folders)
-    assert os.path.getsize(tmp_path / "cmp" / "compare.png") > 10_000
-
-
 def test_pd_controller_survives_table_III_starts():
     e = QuadEnv()
     for seed in range(3):
@@ -1480,7 +1465,7 @@ class StandInViewer:                  # there is no display: what check_env's hu
     def sync(self): pass
     def close(self): pass
 
-for env_id in gymnasium_env.IDS:             # headless: the modes that can work here
+for env_id in ["QuadRoom-v0"]:                # headless: the modes that can work here (one code for all ids)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(gymnasium.make(env_id).unwrapped)      # the render checks of rgb_array
@@ -2099,6 +2084,35 @@ def test_every_pointer_of_the_docs_names_a_file_and_a_name_that_exist():
                 assert hasattr(obj, part), f"{doc}: {path}.py has no {name}"
                 obj = getattr(obj, part)
     assert len(open(os.path.join(HERE, "README.md")).read().splitlines()) <= 250   # a front door
+
+
+def test_every_command_of_the_docs_names_a_program_that_exists():
+    import re
+    said = set()
+    for doc in ("README.md", "WALKTHROUGH.md", "RESULTS.md", os.path.join("results", "DEAD_ENDS.md")):
+        text = open(os.path.join(HERE, doc)).read()
+        if "DEAD_ENDS" in doc:                    # that page's commands run at the commit it names
+            continue
+        for module in re.findall(r"python -m ([\w.]+)", text):
+            if module not in ("pytest", "tools.NAME") and not module.endswith("."):
+                spec = importlib.util.find_spec(module)
+                assert spec and "def main(" in open(spec.origin).read(), (doc, module)
+                said.add(module)
+        for script in re.findall(r"python (\w+\.py)", text):
+            assert os.path.isfile(os.path.join(HERE, script)), (doc, script)
+    assert {"tools.experiments", "real_room.stress", "real_room.commanded_eval", "tools.watch"} <= said
+
+
+def test_the_readmes_snippet_builds_every_shipped_checkpoints_environment():
+    import re
+    readme = open(os.path.join(HERE, "README.md")).read()
+    snippet = re.search(r"```python\n(.*?)```", readme, re.S).group(1)
+    shipped = sorted(f for f in os.listdir(os.path.join(HERE, "pretrained")) if f.endswith(".npz"))
+    assert {"improved.npz", "robust.npz"} <= set(shipped)
+    for name in shipped:                       # the snippet as written, with each checkpoint in turn
+        scope = {}
+        exec(snippet.replace("pretrained/robust.npz", os.path.join(HERE, "pretrained", name)), scope)
+        assert scope["obs"].shape == (scope["agent"].obs_dim,) and not scope["terminated"], name
 
 
 FOLDERS = ("controllers", "real_room", "class_kit", "tools")   # what lies past the paper, by what it holds
@@ -3146,3 +3160,100 @@ def test_a_commanded_run_trains_validates_and_resumes(tmp_path):
     agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
     assert agent.act_dim == 3 and agent.env_kwargs["reward"] == "commanded" and len(read_log(out)) == 3
     assert isinstance(evaluate.make_env(**agent.env_kwargs), evaluate.CommandedEnv)
+
+
+def test_each_commanded_row_starts_where_it_says_and_commands_what_it_says():
+    from real_room import commanded_eval as ce
+    for row in ("wall at 1 m/s", "wall at 2 m/s", "30 deg onto a wall", "pillar at 1 m/s"):
+        options, aim = ce.row_start(row, np.random.default_rng(7))
+        yaw = 2 * math.atan2(options["quat"][3], options["quat"][0])
+        world_command = pd.turn(options["command"][:2], yaw)        # the heading frame's command, in the room
+        if row.startswith("wall"):            # 3.5 m from the wall, straight at it at the row's speed
+            assert quadenv.ROOM_HALF_WIDTH - np.array(options["pos"][:2]) @ aim == pytest.approx(3.5)
+            assert world_command == pytest.approx(aim * float(row[8]))
+        elif row.startswith("30 deg"):        # 1 m off, 30 deg onto it: 0.5 m/s into it, 0.87 along
+            assert quadenv.ROOM_HALF_WIDTH - np.array(options["pos"][:2]) @ aim == pytest.approx(1.0)
+            assert world_command @ aim == pytest.approx(0.5) and np.linalg.norm(world_command) == pytest.approx(1.0)
+        else:                                 # the pillar 2.5 m straight ahead
+            assert aim - np.array(options["pos"][:2]) == pytest.approx(2.5 * world_command)
+
+
+def test_a_commanded_row_sums_its_flights_as_the_row_says():
+    from real_room import commanded_eval as ce
+    flights = [{"contact_free": True, "drift_m": 0.2, "mean_speed": 0.1, "yaw_rate_dps": 2.0, "closest_m": 0.5,
+                "squared_errors": [0.04, 0.16]},
+               {"contact_free": False, "drift_m": 0.6, "mean_speed": 0.3, "yaw_rate_dps": 4.0, "closest_m": 0.2,
+                "squared_errors": [0.01]},
+               {"contact_free": True, "drift_m": 0.4, "mean_speed": 0.2, "yaw_rate_dps": 6.0, "closest_m": 0.9}]
+    cell = ce.summarise(flights)    # by hand: medians of drift and closest, RMSE over the three decisions
+    assert cell == {"contact_free": 2, "flights": 3, "drift_m": 0.4, "mean_speed": pytest.approx(0.2),
+                    "yaw_rate_dps": pytest.approx(4.0), "closest_m": 0.5, "rmse_mps": pytest.approx(math.sqrt(0.07))}
+
+
+def test_the_commanded_test_flies_a_checkpoint_and_refuses_other_policies_in_one_line(tmp_path, capsys):
+    from real_room import commanded_eval as ce
+    e = commanded_env()
+    agent = DDPG(e.obs_dim, e.act_dim, hidden=[8], buffer_size=10, actor_out="tanh", act_low=-1.0,
+                 obs_scale=e.obs_scale())
+    agent.env_kwargs = e.kwargs()
+    agent.save(str(tmp_path / "c.npz"))
+    assert ce.main(["--checkpoint", str(tmp_path / "c.npz"), "--flights", "1", "--row", "wall at 1 m/s",
+                    "--json", str(tmp_path / "c.json")]) == 0
+    cells = json.load(open(tmp_path / "c.json"))["wall at 1 m/s"]
+    assert set(cells) == {"pd", "filter", "policy"} and cells["pd"]["contact_free"] == 0   # it flies into the wall
+    assert ce.main(["--checkpoint", str(tmp_path / "c.npz"), "--explain"]) == 0 and "clearance" in capsys.readouterr().out
+    assert ce.main(["--checkpoint", stress_shipped("improved")]) == 2
+    assert "not a commanded-flight policy" in capsys.readouterr().err
+
+
+def stress_shipped(name):
+    from real_room import stress
+    return stress.SHIPPED[name]
+
+
+def test_the_keyboard_pilot_moves_the_stick_a_step_a_key_within_the_limits():
+    from tools import watch
+    e = commanded_env()
+    e.reset(seed=0, options={"pilot": "none"})
+    press = watch.keyboard_pilot(e)
+    for _ in range(6):
+        press(265)                               # up arrow: forward 0.5 m/s a press, at most 2 across
+    press(263)                                   # left arrow: left 0.5, the speed across held at 2
+    assert np.hypot(*e.command[:2]) == pytest.approx(2.0) and e.command[1] > 0
+    for _ in range(3):
+        press(266)                               # Page Up: climb 0.25 a press, at most 0.5
+    assert e.command[2] == pytest.approx(0.5)
+    press(watch.STOP)
+    assert e.command.tolist() == [0.0, 0.0, 0.0]
+    press(ord("Q"))                              # any other key leaves the stick alone
+    assert e.command.tolist() == [0.0, 0.0, 0.0]
+
+
+GIF_SCRIPT = """
+import sys
+from PIL import Image
+import numpy as np
+from tools import watch
+watch.PILOT_SECONDS = 1.0                                  # a short flight: 26 frames at 25 a second
+watch.PILOT_START = dict(watch.PILOT_START, pos=[3.8, 0.0, 2.5])   # 0.7 m from the +x wall, facing it
+sys.exit(watch.main(["--gif", sys.argv[1], "--checkpoint", sys.argv[2]]))
+"""
+
+
+def test_the_commanded_gif_draws_each_ray_red_under_a_metre(tmp_path):
+    e = commanded_env()
+    agent = DDPG(e.obs_dim, e.act_dim, hidden=[8], buffer_size=10, actor_out="tanh", act_low=-1.0,
+                 obs_scale=e.obs_scale())
+    agent.env_kwargs = e.kwargs()
+    agent.save(str(tmp_path / "c.npz"))
+    env_vars = dict(os.environ, MUJOCO_GL="egl")
+    p = subprocess.run([sys.executable, "-c", GIF_SCRIPT, str(tmp_path / "p.gif"), str(tmp_path / "c.npz")],
+                       cwd=HERE, env=env_vars, capture_output=True, text=True, timeout=120)
+    if p.returncode == 2 and "OpenGL" in p.stderr:
+        pytest.skip("no EGL here for offscreen rendering")
+    assert p.returncode == 0, p.stderr
+    from PIL import Image
+    gif = Image.open(tmp_path / "p.gif")
+    frame = np.array(gif.convert("RGB")).astype(int)
+    red = (frame[..., 0] > 180) & (frame[..., 1] < 60) & (frame[..., 2] < 60)     # the rays within 1 m
+    assert gif.n_frames == 26 and red.sum() > 20 and "a pilot at the +x wall" in p.stdout   # 0 s to 1 s

@@ -162,6 +162,31 @@ def controllers_of(names, agent):
     return {name: makers[name] for name in names}
 
 
+def explain(agent, seed=SEEDS + 100):
+    """The first flight of "wall at 1 m/s", a line each 0.2 s near the wall: the nearest ray, the
+    command, the filter's setpoint and the policy's, the velocity, and the reward's tracking and
+    clearance terms: what the drone weighs as it refuses the wall."""
+    env = evaluate.make_env(**agent.env_kwargs)
+    options, normal = row_start("wall at 1 m/s", np.random.default_rng(seed))
+    obs, info = env.reset(seed=seed, options=options)
+    lines = ["  t s  nearest ray m   command                 its base setpoint       policy's setpoint"
+             "       velocity                tracking  clearance"]
+    for k in range(round(8.0 / env.dt)):
+        a = agent.act(obs)
+        base, mine = env.setpoint(np.zeros(3)), env.setpoint(a)
+        obs, _, crashed, _, info = env.step(a)
+        v, near = commanded.heading_velocity(info["vel"], info["yaw"]), min(info["ranges"])
+        if k % round(0.2 / env.dt) == 0 and near < 2.0:
+            vec = lambda x: "(" + ", ".join(f"{c:+.2f}" for c in x) + ")"
+            t = info["reward_terms"]
+            lines.append(f"{(k + 1) * env.dt:5.1f}  {near:13.2f}   {vec(info['command'])}  {vec(base)}  {vec(mine)}  "
+                         f"{vec(v)}  {t['tracking']:8.3f}  {t['clearance']:9.3f}")
+        if crashed:
+            lines.append(f"touched the {evaluate.touched(env)}")
+            break
+    return "\n".join(lines)
+
+
 def cell_text(cell):
     parts = [f"{cell['contact_free']}/{cell['flights']}"]
     for key, fmt in (("closest_m", "closest {:.2f} m"), ("along_mps", "along {:.2f} m/s"),
@@ -179,6 +204,8 @@ def parse_args(argv=None):
     p.add_argument("--flights", type=int, default=FLIGHTS, help="flights per row")
     p.add_argument("--row", choices=ROWS, help="fly only this row")
     p.add_argument("--json", help="write the cells to this file")
+    p.add_argument("--explain", action="store_true", help="trace the policy's first flight at a wall: the rays, "
+                   "the setpoints and the reward's terms as it refuses it")
     args = p.parse_args(argv)
     args.names = [c for c in args.controller.split(",") if c]
     if not args.names or any(c not in CONTROLLERS for c in args.names):
@@ -193,6 +220,9 @@ def main(argv=None):
         agent = evaluate.load_agent(args.checkpoint)
         if agent.env_kwargs.get("reward") != "commanded":
             runs.fail(f"{args.checkpoint}: not a commanded-flight policy (train.py --preset commanded)")
+        if args.explain:
+            print(explain(agent))
+            return 0
         cells = commanded_test(controllers_of(args.names, agent), args.flights, (args.row,) if args.row else tuple(ROWS))
         width = max(map(len, ROWS)) + 2
         print(f"{'row':<{width}}" + "".join(f"{n:>44}" for n in args.names))

@@ -24,7 +24,11 @@ from real_room import stress
 
 BASELINES = ("random", "pd")       # evaluate.py's controllers that need no training
 RESULT_ROWS = ("paper", "improved", "robust")     # the results table, after the baselines
-SHIPPED_SEED = {"improved": 0, "robust": 0}       # pretrained/NAME.npz is this seed's kept policy
+SHIPPED_SEED = {"improved": 0, "robust": 0, "commanded": 0}   # pretrained/NAME.npz is this seed's kept policy
+CURVES = {"paper": ("survived", "validation flights survived (of 10)"),   # learning_curves.png, a panel each
+          "improved": ("survived", "validation flights survived (of 10)"),
+          "robust": ("world_survived", "validation flights survived in its world (of 10)"),
+          "commanded": ("survived", "validation flights at a pilot's command survived (of 10)")}
 DEPARTURE_REFERENCE = "earlier-stop"   # the ablations' runs without their change: the same flags
 DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "Departures")
     "paper-reward": "the reward of eq. (10), collision -5000",
@@ -69,6 +73,7 @@ WALKTHROUGH_EXERCISES = [   # (number, question, its experiments) of WALKTHROUGH
     (13, "Do velocity penalties alone stop the spin?", ["paper-velocity"]),
     (14, "Does the failure survive ten million decisions?", ["paper-10m"]),
     (15, "Would PPO do better?", ["ppo-paper", "ppo-improved"]),
+    (16, "Why does it stop there?", ["commanded"]),
 ]
 
 
@@ -79,7 +84,9 @@ FLIGHTS = {"test": SUMMARY, "wall": SUMMARY}
 SEED = {"seed": (), "steps": (), "wall_minutes": (), "validations": (), "best": FLIGHTS, "last": FLIGHTS}
 SHAPES = {"baselines": {"controllers": {name: FLIGHTS for name in BASELINES}},
           "stress": ("nominal", "all of the above", *stress.REAL_ROOM_BAR),
-          "bench": ("rows", "load_average", "test_suite_s"),
+          "bench": ("rows", "load_average", "test_suite_s", "loop_us", "loop_floor_us", "learn_us_improved",
+                    "floor_us_improved", "env_step_us_improved"),
+          "commanded-flights": ("hover", "wall at 1 m/s", "sticks, 4 pillars"),
           "export": ("policies", "cortex_m4f_assumptions")}
 
 
@@ -406,6 +413,44 @@ def rerun_minutes(results, name):
     return sum(s["wall_minutes"] for s in result["seeds"])
 
 
+COMMANDED_CELLS = {"closest_m": "closest {:.2f} m", "along_mps": "along {:.2f} m/s", "rmse_mps": "RMSE {:.2f} m/s"}
+
+
+def commanded_cell(cell, row):
+    """'20/20, closest 0.45 m' (the row's own numbers; hover: drift and speed; yaw rate if 5 deg/s or more)."""
+    parts = [f"{cell['contact_free']}/{cell['flights']}"]
+    if row == "hover":
+        parts.append(f"drift {cell['drift_m']:.2f} m, {cell['mean_speed']:.2f} m/s")
+    parts += [fmt.format(cell[k]) for k, fmt in COMMANDED_CELLS.items() if k in cell and not (k == "along_mps" and "30 deg" not in row)]
+    return ", ".join(parts + ([f"yaw {cell['yaw_rate_dps']:.0f} deg/s"] if cell["yaw_rate_dps"] >= 5 else []))
+
+
+def commanded_table(results):
+    """The commanded test (python -m real_room.commanded_eval): a row per flight, a column per controller."""
+    cells = need(results, "commanded-flights")[0]
+    names = list(cells["hover"])
+    return markdown(["row", *names], [[row, *[commanded_cell(cells[row][n], row) for n in names]] for row in cells])
+
+
+def commanded_seeds(results):
+    """Each seed's policy on the commanded test: its contact-free flights, row by row."""
+    seeds = need(results, "commanded")[0]["seeds"]
+    rows = list(seeds[0]["best"]["commanded"])
+    return ("Each seed of `python -m tools.experiments commanded`, contact-free of 20 row by row ("
+            + ", ".join(rows) + "): " + "; ".join(f"seed {s['seed']}: " + ", ".join(
+                str(s["best"]["commanded"][r]["contact_free"]) for r in rows) + f" ({s['wall_minutes']:.1f} min)"
+                for s in seeds) + ".")
+
+
+def bench_in_short(results):
+    """The benchmark's main figures in one line (tools/bench.py; every row in results/bench.json)."""
+    b = need(results, "bench")[0]
+    return (f"Training loop of the improved preset: {b['loop_us']:.0f} us per decision, {b['loop_us'] / b['loop_floor_us']:.2f} x "
+            f"the sum of its parts alone (learn() {b['learn_us_improved']:.0f} us, {b['learn_us_improved'] / b['floor_us_improved']:.2f} "
+            f"x its numpy calls alone; env.step {b['env_step_us_improved']:.0f} us); the tests {b['test_suite_s']:.0f} s; "
+            f"the machine's load average {b['load_average']:.1f} as it ran.")
+
+
 def ppo_budget(results):
     ppo = need(results, "ppo-paper", "ppo-improved")
     return ("PPO trained for " + " and ".join(f"{r['budget_minutes']:.1f} min on {n}" for n, r in
@@ -422,8 +467,8 @@ def blocks(results):
            "real-room bar": real_room_bar_table(need(results, "robust")[0]), "real room": real_room_table(results),
            "open questions": open_questions_table(results), "silent bugs": bugs_table(results),
            "export": export_table(need(results, "export")[0]),
-           "bench": markdown(["what", "time", "ratio"], results["bench"]["rows"]
-                             + [["the machine's load average as it ran", f"{results['bench']['load_average']:.1f}", ""]]),
+           "bench": bench_in_short(results), "commanded": commanded_table(results),
+           "commanded seeds": commanded_seeds(results),
            "machine time": machine_time(results), "headline": headline(results),
            "command times": command_times(results), "exercise plan": exercise_plan(results),
            "exercise: paper": results_table(results, ("random", "paper", "improved")),
@@ -482,10 +527,10 @@ def report_figures(results):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     drawn = {}
-    fig, axes = plt.subplots(1, len(RESULT_ROWS), figsize=(15, 4.2), squeeze=False, layout="constrained")
-    for ax, name in zip(axes[0], RESULT_ROWS):
-        seed_curves(ax, results[name], "survived", "tab:blue", "a seed", SHIPPED_SEED.get(name))
-        ax.set(title=f"{name} preset", xlabel="decisions", ylabel="validation flights survived (of 10)", ylim=(-0.3, 10.3))
+    fig, axes = plt.subplots(1, len(CURVES), figsize=(5 * len(CURVES), 4.2), squeeze=False, layout="constrained")
+    for ax, (name, (key, ylabel)) in zip(axes[0], CURVES.items()):
+        seed_curves(ax, results[name], key, "tab:blue", "a seed", SHIPPED_SEED.get(name))
+        ax.set(title=f"{name} preset", xlabel="decisions", ylabel=ylabel, ylim=(-0.3, 10.3))
         ax.legend(fontsize=8, loc="lower right")
     fig.suptitle("Learning curves: each seed's validations (10 Table III starts of seeds 50000-50009), a dot at "
                  "its kept policy (the paper's: its last)")
