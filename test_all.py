@@ -2235,8 +2235,8 @@ def measured(name):
 
 
 def c_memory(library, e):
-    """(reset(), observe(base, prev_action) -> obs (S,)): the library's quad_memory functions on
-    one struct quad_memory, laid out as quad_memory.h declares it."""
+    """(reset(), observe(base, prev_action, command=None) -> obs (S,)): the library's quad_memory
+    functions on one struct quad_memory, laid out as quad_memory.h declares it."""
     import ctypes
     n = e.n_ranges
 
@@ -2246,17 +2246,17 @@ def c_memory(library, e):
                     ("climb", ctypes.c_float), ("started", ctypes.c_int), ("z0_seen", ctypes.c_int),
                     ("bias", ctypes.c_float * 3), ("R_prev", ctypes.c_float * 9), ("R_prev_seen", ctypes.c_int)]
     m, lib = QuadMemory(), ctypes.CDLL(library)
-    lib.quad_memory_reset.argtypes, lib.quad_memory_observe.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
+    lib.quad_memory_reset.argtypes, lib.quad_memory_observe.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 5
 
     flow = list(e.obs_extras).index("flow") if "flow" in e.obs_extras else None
     start = 15 + n + sum(e.extra_sizes[x] for x in e.obs_extras[:flow or 0])
 
-    def observe(base, prev_action):                  # base: the sensors, the flow deck's reading last
+    def observe(base, prev_action, command=None):    # base: the sensors, the flow deck's reading last
         seen = base[:15 + n] if flow is None else np.concatenate([base[:15 + n], base[start:start + 4]])
         base32, obs32 = np.array(seen, np.float32), np.zeros(e.obs_dim, np.float32)
-        prev32 = None if prev_action is None else np.array(prev_action, np.float32)
-        lib.quad_memory_observe(ctypes.addressof(m), base32.ctypes.data,
-                                None if prev32 is None else prev32.ctypes.data, obs32.ctypes.data)
+        prev32, command32 = (None if x is None else np.array(x, np.float32) for x in (prev_action, command))
+        lib.quad_memory_observe(ctypes.addressof(m), base32.ctypes.data, None if prev32 is None else prev32.ctypes.data,
+                                None if command32 is None else command32.ctypes.data, obs32.ctypes.data)
         return obs32
     return (lambda: lib.quad_memory_reset(ctypes.addressof(m))), observe
 
@@ -2845,9 +2845,10 @@ def c_hold(library):
     return (lambda: lib.quad_hold_reset(ctypes.addressof(h))), command
 
 
-def residual_export(e, folder):
-    """A residual policy of environment e (an untrained actor), saved, exported by export.py's
-    command line into folder/c and compiled: the library's path."""
+def residual_export(e, folder, c_files=("quad_hold.c", "quad_memory.c", "quad_policy.c")):
+    """A residual (or commanded) policy of environment e (an untrained actor), saved, exported by
+    export.py's command line into folder/c, checked to need the C files c_files, and compiled:
+    the library's path."""
     from tools import export
     agent = DDPG(e.obs_dim, e.act_dim, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0,
                  obs_scale=e.obs_scale())
@@ -2855,7 +2856,7 @@ def residual_export(e, folder):
     agent.save(str(folder / "res.npz"))
     assert export.main([str(folder / "res.npz"), "--out", str(folder / "c")]) == 0
     sources = sorted(str(p) for p in (folder / "c").glob("*.c"))
-    assert [os.path.basename(p) for p in sources] == ["quad_hold.c", "quad_memory.c", "quad_policy.c"]
+    assert [os.path.basename(p) for p in sources] == list(c_files)
     return compile_or_fail(sources, folder / "lib.so")
 
 
@@ -2918,6 +2919,140 @@ def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_fligh
     # magnifies the rounding of its inputs; both stay well under the bound
     assert max(gaps) < 1e-5, f"quad_hold_command is {max(gaps):.2g} away from ResidualEnv's rotors"
     assert max(chained) < 1e-5, f"memory and hold in C are {max(chained):.2g} away from ResidualEnv's"
+
+
+def c_track(library):
+    """(reset(), command(obs, action) -> rotor commands (4,)): the library's quad_track functions on
+    one struct quad_track, laid out as quad_track.h declares it."""
+    import ctypes
+
+    class QuadHold(ctypes.Structure):
+        _fields_ = [("sum", ctypes.c_float * 3), ("climb", ctypes.c_float), ("climb_seen", ctypes.c_int)]
+
+    class QuadTrack(ctypes.Structure):
+        _fields_ = [("hold", QuadHold), ("ref", ctypes.c_float * 3), ("gyro", ctypes.c_float * 3),
+                    ("late", ctypes.c_float * 2), ("v", ctypes.c_float * 2), ("gyro_seen", ctypes.c_int),
+                    ("v_seen", ctypes.c_int)]
+    t, lib = QuadTrack(), ctypes.CDLL(library)
+    lib.quad_track_reset.argtypes, lib.quad_track_command.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
+
+    def command(obs, action):
+        obs32, a32, rotor32 = np.array(obs, np.float32), np.array(action, np.float32), np.zeros(4, np.float32)
+        lib.quad_track_command(ctypes.addressof(t), obs32.ctypes.data, a32.ctypes.data, rotor32.ctypes.data)
+        return rotor32
+    return (lambda: lib.quad_track_reset(ctypes.addressof(t))), command
+
+
+# (seed, reset options, the command set at half time): a Table III start, the stick let go and
+# the actions 0 at first (TrackPD holds the way), then moved; 2 m from the +x wall flying at it,
+# the stick then turned along it into the corner; above the flow deck's 4 m by a wall, asking to
+# climb (refused: blind), then sinking into its reach
+COMMANDED_STARTS = ((0, {"pilot": "none"}, [1.0, -0.5, 0.3]),
+                    (1, {"command": [1.5, 0.0, 0.0], "pos": [2.5, 2.0, 2.5], **STILL, "quat": LEVEL}, [0.5, 1.5, 0.0]),
+                    (2, {"command": [0.5, 0.0, 0.3], "pos": [3.5, -1.0, 4.3], **STILL, "quat": LEVEL}, [0.5, 0.0, -0.5]))
+
+
+def commanded_flights(e, rng, decisions=150):
+    """Flights of commanded environment e from COMMANDED_STARTS, a random a in [-1, 1]^3 each
+    decision (0 for the first 30 of the first): [(observations (T', S), the pilot's command each
+    holds (T', 3), actions (T, 3), rotor commands sent (T, 4), setpoints flown (T, 3))], T' = T + 1
+    unless it crashed."""
+    flights = []
+    for i, (seed, start, later) in enumerate(COMMANDED_STARTS):
+        obs, _ = e.reset(seed=seed, options=start)
+        seen, commands, sent, rotors, setpoints = [obs], [e.command], [], [], []
+        for t in range(decisions):
+            if t == decisions // 2 and later:
+                e.set_command(later)                 # the stick moved: from the next observation on
+            sent.append(np.zeros(3) if i == 0 and t < 30 else rng.uniform(-1.0, 1.0, 3))
+            obs, _, terminated, truncated, _ = e.step(sent[-1])
+            rotors.append(e.data.ctrl.copy())        # no latency: what went to the rotors this decision
+            setpoints.append(e.track.setpoint.copy())
+            if terminated or truncated:
+                break
+            seen.append(obs)
+            commands.append(e.command)
+        flights.append(tuple(np.array(x) for x in (seen, commands, sent, rotors, setpoints)))
+    return flights
+
+
+@pytest.fixture(scope="module")
+def c_commanded(tmp_path_factory):
+    """Two commanded policies (untrained actors), exported and compiled once and flown over
+    COMMANDED_STARTS: the preset's, correcting the filter's setpoint by up to 0.5 m/s, and one
+    without a residual (the agent alone moves the command) that reads prev_action and
+    range_delta too: {residual: (env, library, flights)}."""
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+    built, preset = {}, train.COMMANDED["obs_extras"]
+    for residual, extras in ((0.5, preset), (0.0, "prev_action,range_delta," + preset)):
+        e = commanded_env(residual=residual, obs_extras=extras)
+        library = residual_export(e, tmp_path_factory.mktemp(f"commanded-{residual}"),
+                                  ("quad_hold.c", "quad_memory.c", "quad_policy.c", "quad_track.c"))
+        built[residual] = e, library, commanded_flights(e, np.random.default_rng(4))
+    return built
+
+
+def test_quad_memory_in_c_puts_the_pilots_command_into_the_observation_as_env_py_does(c_commanded):
+    for residual, (e, library, flights) in c_commanded.items():
+        reset, observe = c_memory(library, e)
+        moved = 0
+        for seen, commands, _, rotors, _ in flights:
+            reset()                                  # prev_action (residual 0's): the rotor commands sent
+            built = [observe(seen[0], None, commands[0])] + [
+                observe(o, r, c) for o, r, c in zip(seen[1:], rotors, commands[1:])]
+            gap = np.abs(np.array(built) - seen).max(axis=0)                                # (S,)
+            assert gap.max() < 1e-5, f"residual {residual}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
+            moved += len(np.unique(commands, axis=0)) - 1
+        assert moved == 3                            # the stick moved mid-flight in each
+        assert observe(seen[-1], rotors[-1], None)[e.command_at:e.command_at + 3].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_quad_track_in_c_sends_the_rotors_what_commanded_env_sends_over_real_flights(c_commanded):
+    for residual, (e, library, flights) in c_commanded.items():
+        (reset, command), (reset_chain, chain) = c_track(library), c_track(library)
+        reset_memory, observe = c_memory(library, e)
+        gaps, chained, at = [], [], pd.flow_valid_at(e)
+        blind = held = cut = clipped = 0
+        for seen, commands, sent, rotors, setpoints in flights:
+            reset(), reset_chain(), reset_memory()
+            prev = None
+            for obs, c, a, rotor in zip(seen, commands, sent, rotors):
+                gaps.append(np.abs(command(obs, a) - rotor).max())     # on env.py's observation, as float
+                prev = chain(observe(obs, prev, c), a)                 # the whole controller in C: memory, track
+                chained.append(np.abs(prev - rotor).max())
+            sees = seen[:len(sent), at] != 0.0
+            blind += int(np.sum(~sees))                                # TrackPD's range-rate velocity
+            held += int(np.sum(sees & (np.hypot(setpoints[:, 0], setpoints[:, 1]) <= pd.MOVING)))   # the way held
+            cut += int(np.sum(np.abs(setpoints - commands[:len(sent)] - residual * sent).max(axis=1) > 0.1))
+            clipped += int(np.sum(np.isclose(np.abs(rotors - quadenv.HOVER_COMMAND), e.authority, rtol=0, atol=1e-12)))
+        assert len(gaps) >= 300 and blind > 0 and held > 0 and clipped > 0, (len(gaps), blind, held, clipped)
+        assert cut > 0 or residual == 0              # the filter cut the command somewhere
+        # float32 against float64: the velocity estimate and the climb rate are differences of
+        # noisy readings, which magnify the rounding of their inputs; both stay under the bound
+        assert max(gaps) < 1e-5, f"residual {residual}: quad_track_command is {max(gaps):.2g} away from CommandedEnv's"
+        assert max(chained) < 1e-5, f"residual {residual}: memory and track in C are {max(chained):.2g} away"
+
+
+def test_quad_track_in_c_cuts_where_only_the_second_pass_of_the_filter_cuts(c_commanded):
+    from controllers import prevention
+    e, library, flights = c_commanded[0.5]
+    reset, command = c_track(library)
+    obs, a = flights[0][0][40].copy(), np.array([0.2, -0.3, 0.1])   # a real reading, level, the deck seeing
+    obs[15:15 + e.n_ranges] = quadenv.RANGE_CUTOFF                   # nothing seen but a wall 1 m off at +y
+    obs[15 + 2], obs[15 + 7] = 1.0, 0.6                               # and a pillar 0.6 m off at +x-y
+    obs[e.command_at:e.command_at + 3] = [1.5, 1.5, 0.0]              # the stick at +x+y
+    e.obs, _ = obs, e.track.reset()
+    e.track.setpoint = sp = e.setpoint(a)
+    s2, s7, r, (vx, vy) = prevention.stopping_speed(1.0), prevention.stopping_speed(0.6), math.sqrt(0.5), (1.5, 1.5)
+    for _ in range(2):        # by hand: each pass caps +y, then cuts along +x-y, which raises +y again
+        vy = s2
+        excess = r * (vx - vy) - s7
+        vx, vy = vx - r * excess, vy + r * excess
+    assert sp[:2] - 0.5 * a[:2] == pytest.approx([vx, vy]) and vy < 0.8   # one pass: 0.95
+    u = np.clip((e.track(obs) - quadenv.HOVER_COMMAND) / e.authority, -1.0, 1.0)
+    reset()
+    assert np.abs(command(obs, a) - (quadenv.HOVER_COMMAND + e.authority * u)).max() < 1e-5
 
 
 @pytest.mark.parametrize("z, vel, euler", [(0.05, [0, 0, 0], 0), (4.2, [0, 0, 0], 0), (1.0, [8.0, 0, 0], 0),

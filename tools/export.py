@@ -1,12 +1,12 @@
 """A trained policy as dependency-free C, for a flight controller: python -m tools.export CHECKPOINT --out DIR
 
 The C is fixed and lives in tools/c/: quad_policy (the actor mu(s) of eq. (4) between the
-observation scaling and the action box, DDPG.act without noise), quad_memory (the memory inputs,
-as env.py and real_room/sensors.py build them) and quad_hold (controllers/pd.py's HoldPD and a
-residual policy's correction on it). The export copies the ones a policy needs into DIR and
-writes DIR/quad_params.h beside them: this checkpoint's numbers and the switches the C reads,
-as macros. --int8: 8-bit weights, one float scale per matrix. --measure FILE: instead, the
-sizes, speed and flights of the shipped policies (results/export.json).
+observation scaling and the action box, DDPG.act without noise), quad_memory (the memory inputs and
+the pilot's command, as env.py and real_room/sensors.py build them), quad_hold (controllers/pd.py's
+HoldPD and a residual policy's correction on it), quad_track (a commanded policy's setpoint, filter
+and TrackPD). The export copies the ones a policy needs into DIR and writes DIR/quad_params.h beside
+them: the checkpoint's numbers and the switches the C reads, as macros. --int8: 8-bit weights, one
+float scale per matrix. --measure FILE: instead, the shipped policies' sizes, speed and flights.
 """
 import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
 
@@ -27,8 +27,8 @@ import numpy as np
 
 import env as quadenv
 import evaluate
-from controllers import pd
-from real_room import sensors
+from controllers import pd, prevention
+from real_room import commanded, sensors
 from real_room.residual import ResidualEnv
 
 HERE = runs.ROOT   # the repository
@@ -43,9 +43,10 @@ BENCH_CALLS, BENCH_REPEATS = 2000, 50   # calls per timing, timings: the fastest
 MCU = {"name": "Cortex-M4F at 168 MHz (STM32F405, Crazyflie 2.x)", "hz": 168e6,
        "cycles_per_multiply_add": 6, "cycles_per_tanh": 100}
 MEMORY_BLOCKS = {   # the blocks tools/c/quad_memory.c builds (at QUAD_<NAME>_AT), and the Python each mirrors
-    "prev_action": "env.py", "range_delta": "env.py", "range_rate": "real_room/sensors.py",
-    "flow": "real_room/sensors.py", "flow_velocity": "real_room/sensors.py",
-    "flow_position": "real_room/sensors.py", "flow_climb": "real_room/sensors.py"}
+    "prev_action": "env.py", "range_delta": "env.py", "command": "real_room/sensors.py",
+    "range_rate": "real_room/sensors.py", "flow": "real_room/sensors.py",
+    "flow_velocity": "real_room/sensors.py", "flow_position": "real_room/sensors.py",
+    "flow_climb": "real_room/sensors.py"}
 
 
 # ---- the numbers of an export
@@ -127,7 +128,8 @@ def checkpoint_text(agent, path, int8):
 
 def policy_params(agent, e, int8):
     """quad_policy.c's: the sizes, the decision time, the actor's shape and kind, the scaling and box."""
-    act = ("a correction in [-1, 1] of HoldPD's u, quad_hold.h" if is_residual(e) else
+    act = ("a correction in [-1, 1] of HoldPD's u, quad_hold.h" if flown_by(e) == "hold" else
+           "a in [-1, 1] moving TrackPD's setpoint, quad_track.h" if flown_by(e) == "track" else
            "rotor commands in [0, 1]" if e.action_kind == "rotor" else "u in [-1, 1] around hover")
     blocks = ["R (9), acceleration (3), angular velocity (3)", f"ranges ({e.n_ranges})"]
     blocks += [f"{name} ({e.extra_sizes[name]})" for name in e.obs_extras]
@@ -167,7 +169,7 @@ def memory_params(e):
         last = at + e.extra_sizes[name] - 1
         rows.append((f"{name.upper()}_AT", at, f"obs[{at} .. {last}]: {name} ({MEMORY_BLOCKS[name]})"))
         at = last + 1
-    u = e.action_kind == "hover" and not is_residual(e)    # a residual's prev_action: quad_hold's commands
+    u = e.action_kind == "hover" and not flown_by(e)       # else quad_hold's or quad_track's rotor commands
     return rows + [
         ("PREV_ACTION_IS_U", int(u), "1: prev_action is the action u around hover, 0: rotor commands"),
         ("HOVER_COMMAND", quadenv.HOVER_COMMAND, "the rotor command that balances gravity (V.B)"),
@@ -181,19 +183,32 @@ def memory_params(e):
 
 
 def hold_params(e):
-    """quad_hold.c's: the residual's scale, where the deck's valid flag sits, HoldPD's gains."""
-    return ([("RESIDUAL_SCALE", e.scale, "u = clip(u_pd + RESIDUAL_SCALE a, -1, 1)"),
-             ("FLOW_VALID_AT", e.pd.blind_at, "the flow deck's valid flag (pd.flow_valid_at)"),
-             ("GRAVITY", pd.GRAVITY, "m/s^2"), ("UPRIGHT_FLOOR", pd.UPRIGHT_FLOOR, "R22 where 1 / R22 stops")]
+    """quad_hold.c's: a residual's scale, where the deck's valid flag sits, HoldPD's gains."""
+    residual = flown_by(e) == "hold"                      # TrackPD flies HoldPD's PID alone
+    return (([("RESIDUAL_SCALE", e.scale, "u = clip(u_pd + RESIDUAL_SCALE a, -1, 1)")] if residual else [])
+            + [("FLOW_VALID_AT", pd.flow_valid_at(e), "the flow deck's valid flag (pd.flow_valid_at)"),
+               ("GRAVITY", pd.GRAVITY, "m/s^2"), ("UPRIGHT_FLOOR", pd.UPRIGHT_FLOOR, "R22 where 1/R22 stops")]
             + [(f"HOLD_{k.upper()}", v, "pd.HOLD_PD") for k, v in pd.HOLD_PD.items()]
             + [(f"PD_{k.upper()}", pd.PD[k], "pd.PD: the inner loop") for k in ("att_p", "att_d", "yaw_d")])
+
+
+def track_params(e):
+    """quad_track.c's: the setpoint rule, TrackPD's numbers, the filter's and its rays."""
+    return ([("SETPOINT_REACH", commanded.SETPOINT_REACH, "m/s: setpoint = command + SETPOINT_REACH a, or"),
+             ("COMMAND_RESIDUAL", e.residual, "m/s, if > 0: prevent(command) + COMMAND_RESIDUAL a"),
+             ("TRACK_GAIN", pd.TRACK_GAIN, "1/s: TrackPD's velocity loop"), ("MOVING", pd.MOVING, "m/s"),
+             ("FUSE_KEEP", math.exp(-e.dt / pd.FUSE_TIME), f"fused velocity: exp(-DT / {pd.FUSE_TIME:g} s)"),
+             ("SEEN", pd.SEEN, "m: a ray reading less sees (TrackPD)"), ("SEES", prevention.SEES, "(prevent)")]
+            + [(f"PREVENT_{k.upper()}", v, "prevention.PREVENTION") for k, v in prevention.PREVENTION.items()]
+            + [("RAY_DIRECTIONS", prevention.ray_directions(e), "each ray's pointing (x, y, z), body frame")])
 
 
 def params_text(agent, e, path, int8):
     """quad_params.h: the checkpoint's account, then the macros of each C file, the weights last."""
     sections = {"The policy (quad_policy.c)": policy_params(agent, e, int8),
                 "The memory blocks (quad_memory.c)": memory_params(e) if e.obs_extras else [],
-                "The hold a residual policy corrects (quad_hold.c)": hold_params(e) if is_residual(e) else [],
+                "HoldPD, its PID and a residual on it (quad_hold.c)": hold_params(e) if flown_by(e) else [],
+                "Commanded flight (quad_track.c)": track_params(e) if flown_by(e) == "track" else [],
                 "The actor's weights (quad_policy.c)": weight_params(agent, int8)}
     body = "\n\n".join(f"/* {title} */\n" + "\n".join(define(*row) for row in rows)
                        for title, rows in sections.items() if rows)
@@ -204,9 +219,9 @@ def params_text(agent, e, path, int8):
 
 
 # ---- exporting, compiling, calling
-def is_residual(e):
-    """Whether environment e is flown by controllers/pd.py's HoldPD, the policy's action its correction."""
-    return isinstance(e, ResidualEnv)
+def flown_by(e):
+    """Which C turns e's action into rotor commands: "hold" (residual.py's), "track" (commanded.py's), None."""
+    return {ResidualEnv: "hold", commanded.CommandedEnv: "track"}.get(type(e))
 
 
 def load_agent(path):
@@ -227,7 +242,8 @@ def write_export(agent, e, path, out, int8=False):
         runs.fail(f"{path}: the actor holds weights that are not finite numbers")
     names = ["quad_policy.h", "quad_policy.c"]                        # what this policy needs of tools/c/
     names += ["quad_memory.h", "quad_memory.c"] if e.obs_extras else []
-    names += ["quad_hold.h", "quad_hold.c"] if is_residual(e) else []
+    names += ["quad_hold.h", "quad_hold.c"] if flown_by(e) else []
+    names += ["quad_track.h", "quad_track.c"] if flown_by(e) == "track" else []
     text = params_text(agent, e, path, int8)
     try:
         os.makedirs(out, exist_ok=True)

@@ -1,8 +1,10 @@
-/* quad_hold.c: controllers/pd.py's HoldPD with its pd_inner_loop, and the policy's correction
-   added as real_room/residual.py's ResidualEnv.command adds it; see quad_hold.h.
+/* quad_hold.c: controllers/pd.py's HoldPD with its pd_inner_loop, its PID law (HoldPD.pid,
+   which quad_track.c's TrackPD flies too), and a residual policy's correction added as
+   real_room/residual.py's ResidualEnv.command adds it; see quad_hold.h.
 
    Plain C99, nothing but <math.h>. The gains, the residual's scale, the decision time and
-   where the hold's inputs sit in the observation come from quad_params.h. */
+   where the hold's inputs sit in the observation come from quad_params.h; the residual's part
+   is built where quad_params.h defines QUAD_RESIDUAL_SCALE. */
 #include <math.h>
 
 #include "quad_hold.h"
@@ -49,12 +51,37 @@ static void inner_loop(const float obs[QUAD_POLICY_OBS_DIM], float roll_ref, flo
     cmd[3] = T - tau_r - tau_p - tau_y;
 }
 
+void quad_hold_pid(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM], const float v[2],
+                   float vz, const float error[3], int walls, float cmd[4])
+{
+    const float *r = obs + RAYS_AT;
+
+    for (int k = 0; k < 3; k++)
+        h->sum[k] = h->sum[k] + QUAD_DT * error[k];
+    float ax = -QUAD_HOLD_P * error[0] - QUAD_HOLD_D * v[0] - QUAD_HOLD_I * h->sum[0];  /* m/s^2 */
+    float ay = -QUAD_HOLD_P * error[1] - QUAD_HOLD_D * v[1] - QUAD_HOLD_I * h->sum[1];
+    float az = -QUAD_HOLD_Z_P * error[2] - QUAD_HOLD_Z_D * vz - QUAD_HOLD_Z_I * h->sum[2];
+
+    if (walls) {
+        ax = ax + push(r[1]) - push(r[0]);     /* off what the -x and +x rays see near */
+        ay = ay + push(r[3]) - push(r[2]);
+        az = az + push(r[5]) - push(r[4]);     /* off the floor and the ceiling */
+    }
+    /* the tilt that gives the acceleration, capped: +pitch tilts thrust to +x, +roll to -y */
+    float pitch_ref = clampf(ax / QUAD_GRAVITY, -QUAD_HOLD_MAX_TILT, QUAD_HOLD_MAX_TILT);
+    float roll_ref = clampf(-ay / QUAD_GRAVITY, -QUAD_HOLD_MAX_TILT, QUAD_HOLD_MAX_TILT);
+    /* the collective that gives the vertical acceleration, more when tilted */
+    float T = QUAD_HOVER_COMMAND * (1.0f + az / QUAD_GRAVITY) / fmaxf(obs[8], QUAD_UPRIGHT_FLOOR);
+
+    inner_loop(obs, roll_ref, pitch_ref, T, cmd);
+}
+
+#ifdef QUAD_RESIDUAL_SCALE
 /* HoldPD.__call__: a PID on the flow deck's way and climb since the start, its velocity the
    damping and the climb's change the height's, pushed off whatever the rays see near; the tilt
    it asks for capped at HOLD_MAX_TILT -> rotor commands cmd (4,) */
 static void hold_pd(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM], float cmd[4])
 {
-    const float *r = obs + RAYS_AT;
     float v[2] = {obs[QUAD_FLOW_VELOCITY_AT], obs[QUAD_FLOW_VELOCITY_AT + 1]};     /* m/s */
     float e[3] = {obs[QUAD_FLOW_POSITION_AT], obs[QUAD_FLOW_POSITION_AT + 1],      /* way (2), m */
                   obs[QUAD_FLOW_CLIMB_AT]};                                        /* climb, m */
@@ -66,22 +93,7 @@ static void hold_pd(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM], f
     float vz = h->climb_seen ? (e[2] - h->climb) / QUAD_DT : 0.0f;
     h->climb = e[2];
     h->climb_seen = 1;
-    for (int k = 0; k < 3; k++)
-        h->sum[k] = h->sum[k] + QUAD_DT * e[k];
-    float ax = -QUAD_HOLD_P * e[0] - QUAD_HOLD_D * v[0] - QUAD_HOLD_I * h->sum[0];      /* m/s^2 */
-    float ay = -QUAD_HOLD_P * e[1] - QUAD_HOLD_D * v[1] - QUAD_HOLD_I * h->sum[1];
-    float az = -QUAD_HOLD_Z_P * e[2] - QUAD_HOLD_Z_D * vz - QUAD_HOLD_Z_I * h->sum[2];
-
-    ax = ax + push(r[1]) - push(r[0]);         /* off what the -x and +x rays see near */
-    ay = ay + push(r[3]) - push(r[2]);
-    az = az + push(r[5]) - push(r[4]);         /* off the floor and the ceiling */
-    /* the tilt that gives the acceleration, capped: +pitch tilts thrust to +x, +roll to -y */
-    float pitch_ref = clampf(ax / QUAD_GRAVITY, -QUAD_HOLD_MAX_TILT, QUAD_HOLD_MAX_TILT);
-    float roll_ref = clampf(-ay / QUAD_GRAVITY, -QUAD_HOLD_MAX_TILT, QUAD_HOLD_MAX_TILT);
-    /* the collective that gives the vertical acceleration, more when tilted */
-    float T = QUAD_HOVER_COMMAND * (1.0f + az / QUAD_GRAVITY) / fmaxf(obs[8], QUAD_UPRIGHT_FLOOR);
-
-    inner_loop(obs, roll_ref, pitch_ref, T, cmd);
+    quad_hold_pid(h, obs, v, vz, e, 1, cmd);
 }
 
 void quad_hold_command(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM],
@@ -98,3 +110,4 @@ void quad_hold_command(struct quad_hold *h, const float obs[QUAD_POLICY_OBS_DIM]
         rotor[k] = QUAD_HOVER_COMMAND + QUAD_AUTHORITY * u;   /* env.QuadEnv.rotor_commands, "hover" */
     }
 }
+#endif

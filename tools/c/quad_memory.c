@@ -29,10 +29,9 @@ void quad_memory_reset(struct quad_memory *m)
 /* prev_action (env.py: QuadEnv.step's u): the command sent at the last decision as u around
    hover, (rotor - HOVER_COMMAND) / AUTHORITY, the rotor command clipped as
    env.QuadEnv.rotor_commands clips it; 0 before the first */
-static void prev_action_block(const float prev_action[QUAD_POLICY_ACT_DIM],
-                              float u[QUAD_POLICY_ACT_DIM])
+static void prev_action_block(const float prev_action[4], float u[4])
 {
-    for (int k = 0; k < QUAD_POLICY_ACT_DIM; k++) {
+    for (int k = 0; k < 4; k++) {                 /* one per rotor */
         float rotor;
 
         if (!prev_action) {
@@ -41,7 +40,7 @@ static void prev_action_block(const float prev_action[QUAD_POLICY_ACT_DIM],
         }
 #if QUAD_PREV_ACTION_IS_U   /* action="hover": the policy's action is u in [-1, 1] */
         rotor = QUAD_HOVER_COMMAND + QUAD_AUTHORITY * fminf(fmaxf(prev_action[k], -1.0f), 1.0f);
-#else                       /* rotor commands: the policy's own, or quad_hold_command's */
+#else                       /* rotor commands: the policy's own, quad_hold's or quad_track's */
         rotor = prev_action[k];
 #endif
         rotor = fminf(fmaxf(rotor, 0.0f), 1.0f);                     /* a command in [0, 1] */
@@ -147,7 +146,8 @@ static void flow_climb_block(struct quad_memory *m, const float R[9], const floa
 #endif
 
 void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BASE_DIM],
-                         const float prev_action[QUAD_POLICY_ACT_DIM], float obs[QUAD_POLICY_OBS_DIM])
+                         const float prev_action[4], const float command[3],
+                         float obs[QUAD_POLICY_OBS_DIM])
 {
     const float *ranges = base + 15;        /* after R (9), acceleration (3), angular velocity (3) */
 #if defined(QUAD_RANGE_DELTA_AT) || defined(QUAD_RANGE_RATE_AT)
@@ -165,6 +165,12 @@ void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BAS
     prev_action_block(prev_action, obs + QUAD_PREV_ACTION_AT);
 #else
     (void)prev_action;                      /* not an input of this policy */
+#endif
+#ifdef QUAD_COMMAND_AT
+    for (int k = 0; k < 3; k++)             /* command (Sensors.block): the pilot's, as it stands */
+        obs[QUAD_COMMAND_AT + k] = command ? command[k] : 0.0f;
+#else
+    (void)command;                          /* nor this */
 #endif
 #ifdef QUAD_RANGE_DELTA_AT
     for (int k = 0; k < QUAD_MEMORY_RANGES; k++)   /* range_delta (env.py) */

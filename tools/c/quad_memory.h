@@ -1,13 +1,15 @@
-/* quad_memory.h: the memory inputs of quad_policy's observation, built from the sensors and
-   the last command as env.py (QuadEnv._observation: prev_action, range_delta) and
-   real_room/sensors.py (Sensors.block: range_rate, flow, flow_velocity, flow_position,
-   flow_climb) build them. Which blocks the policy reads, and where each sits in its
-   observation, quad_params.h says (QUAD_<BLOCK>_AT).
+/* quad_memory.h: the memory inputs of quad_policy's observation, built from the sensors, the
+   last rotor commands sent and the pilot's command as env.py (QuadEnv._observation:
+   prev_action, range_delta) and real_room/sensors.py (Sensors.block: command, range_rate,
+   flow, flow_velocity, flow_position, flow_climb) build them. Which blocks the policy reads,
+   and where each sits in its observation, quad_params.h says (QUAD_<BLOCK>_AT).
 
    At the start of a flight quad_memory_reset(&m); then each decision
-       quad_memory_observe(&m, base, prev_action, obs);  quad_policy(obs, action);
-   and send action to the rotors (a residual policy: quad_hold_command's rotor, quad_hold.h),
-   keeping what was sent as the next prev_action. */
+       quad_memory_observe(&m, base, prev_action, command, obs);  quad_policy(obs, action);
+   then the controller that turns the action into rotor commands: none (action is what goes to
+   the rotors), a residual policy's quad_hold_command (quad_hold.h), a commanded policy's
+   quad_track_command (quad_track.h). Send them, and keep what was sent as the next
+   prev_action. */
 #ifndef QUAD_MEMORY_H
 #define QUAD_MEMORY_H
 
@@ -35,10 +37,15 @@ void quad_memory_reset(struct quad_memory *m);
 
 /* base: the first QUAD_MEMORY_PAPER_DIM entries of env.QuadEnv.step's observation as the
    sensors read them, then, with a flow block, the flow deck's own reading (4);
-   prev_action: what was sent at the last decision, quad_policy's action (for a residual
-   policy quad_hold_command's rotor commands), a null pointer at the first (hover);
+   prev_action: the 4 commands sent at the last decision, quad_policy's action (for a residual
+   or a commanded policy the rotor commands of quad_hold_command or quad_track_command), a
+   null pointer at the first (hover);
+   command: the pilot's velocity command now, (forward, left, up) m/s in the heading frame,
+   within what real_room/commanded.py's check_command allows (not checked here); a null
+   pointer for the stick let go (0, 0, 0); read only by a policy with a command block;
    obs: the whole observation, for quad_policy. */
 void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BASE_DIM],
-                         const float prev_action[QUAD_POLICY_ACT_DIM], float obs[QUAD_POLICY_OBS_DIM]);
+                         const float prev_action[4], const float command[3],
+                         float obs[QUAD_POLICY_OBS_DIM]);
 
 #endif

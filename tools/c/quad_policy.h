@@ -3,8 +3,9 @@
 
    quad_policy(obs, action) is ddpg_numpy.py's DDPG.act(obs) without noise: obs exactly as
    env.QuadEnv.step returns it (the scaling is done inside), action exactly as the policy's
-   environment takes it (env.QuadEnv.step, or real_room/residual.py's ResidualEnv.step for a
-   residual policy, whose action quad_hold.h turns into rotor commands).
+   environment takes it (env.QuadEnv.step; real_room/residual.py's ResidualEnv.step for a
+   residual policy, whose action quad_hold.h turns into rotor commands; real_room/commanded.py's
+   CommandedEnv.step for a commanded one, whose action quad_track.h turns into rotor commands).
 
    The sizes, like every number of one policy, come from quad_params.h, which
    `python -m tools.export CHECKPOINT --out DIR` writes beside this file; its first comment
