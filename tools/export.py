@@ -28,7 +28,7 @@ import numpy as np
 import env as quadenv
 import evaluate
 from controllers import pd, prevention
-from real_room import commanded, sensors
+from real_room import commanded, commanded_eval, sensors
 from real_room.residual import ResidualEnv
 
 HERE = runs.ROOT   # the repository
@@ -280,7 +280,8 @@ def c_policy(library, S, A):
 
 # ---- measuring: sizes, time per decision, flights, and the flight controller's estimate
 def table_iii_flights(agent, controller):
-    """Survived or not, the 10 Table III test flights (evaluate.TEST_SEEDS on) of a controller."""
+    """Survived or not, the 10 Table III test flights (evaluate.TEST_SEEDS on) of a controller; a
+    commanded policy's each with the training pilot its seed draws (real_room/commanded.py)."""
     e = evaluate.make_env(**agent.env_kwargs)
     survived = [evaluate.run_episode(e, controller, evaluate.TEST_SEEDS + i, {"init": "test"})["survived"]
                 for i in range(TEST_FLIGHTS)]
@@ -360,9 +361,10 @@ def machine():
 
 
 def measure(out):
-    """Measure each shipped policy and write the numbers as JSON to out."""
+    """Measure each shipped policy (the commanded one if it is there) and write the numbers as JSON to out."""
     if shutil.which("cc") is None:
         runs.fail("--measure needs a C compiler, and cc is not on PATH")
+    shipped = dict(SHIPPED, commanded=commanded_eval.SHIPPED)   # measured once it is there
     for path in SHIPPED.values():
         if not os.path.isfile(path):
             runs.fail(f"{path}: no such file (--measure measures the shipped policies)")
@@ -377,7 +379,7 @@ def measure(out):
         numbers = {"command": f"python -m tools.export --measure {out}", "machine": machine(),
                    "cortex_m4f_assumptions": MCU,
                    "policies": {name: measure_policy(path, os.path.join(work, name))
-                                for name, path in SHIPPED.items()}}
+                                for name, path in shipped.items() if os.path.isfile(path)}}
     with open(out + ".tmp", "w") as f:
         json.dump(numbers, f, indent=2)
     os.replace(out + ".tmp", out)                  # the old file or the new, never half
