@@ -28,7 +28,7 @@ SHIPPED_SEED = {"improved": 0, "robust": 0, "commanded": 0}   # pretrained/NAME.
 CURVES = {"paper": ("survived", "validation flights survived (of 10)"),   # learning_curves.png, a panel each
           "improved": ("survived", "validation flights survived (of 10)"),
           "robust": ("world_survived", "validation flights survived in its world (of 10)"),
-          "commanded": ("survived", "validation flights at a pilot's command survived (of 10)")}
+}
 DEPARTURE_REFERENCE = "earlier-stop"   # the ablations' runs without their change: the same flags
 DEPARTURES = {   # experiment: what it puts back as the paper had it (README, "Departures")
     "paper-reward": "the reward of eq. (10), collision -5000",
@@ -73,7 +73,6 @@ WALKTHROUGH_EXERCISES = [   # (number, question, its experiments) of WALKTHROUGH
     (13, "Do velocity penalties alone stop the spin?", ["paper-velocity"]),
     (14, "Does the failure survive ten million decisions?", ["paper-10m"]),
     (15, "Would PPO do better?", ["ppo-paper", "ppo-improved"]),
-    (16, "Why does it stop there?", ["commanded"]),
 ]
 
 
@@ -467,8 +466,7 @@ def blocks(results):
            "real-room bar": real_room_bar_table(need(results, "robust")[0]), "real room": real_room_table(results),
            "open questions": open_questions_table(results), "silent bugs": bugs_table(results),
            "export": export_table(need(results, "export")[0]),
-           "bench": bench_in_short(results), "commanded": commanded_table(results),
-           "commanded seeds": commanded_seeds(results),
+           "bench": bench_in_short(results),
            "machine time": machine_time(results), "headline": headline(results),
            "command times": command_times(results), "exercise plan": exercise_plan(results),
            "exercise: paper": results_table(results, ("random", "paper", "improved")),
