@@ -3207,7 +3207,7 @@ def test_the_commanded_reward_by_hand():
                                       np.array([0.5, 0.2, 0.0]), 50.0)
     assert terms["tracking"] == pytest.approx(-0.25 * (0.4 ** 2 + 0.2 ** 2))   # (1 - 0.6, 0, 0.2)
     assert terms["clearance"] == pytest.approx(-0.2 * (1 / 0.5 - 1))           # one ray under 1 m
-    assert terms["correction"] == pytest.approx(-0.02 * 0.5) and terms["alive"] == 1.0
+    assert terms["correction"] == pytest.approx(-0.1 * 0.5) and terms["alive"] == 1.0
     assert terms["correction_change"] == pytest.approx(-0.1 * (0.2 ** 2 + 0.5 ** 2))
     z = np.zeros(3)
     assert commanded.commanded_terms(dict(info, collided=True), z, z, z, 50.0)["collision"] == -50.0
@@ -3278,6 +3278,9 @@ def test_a_commanded_residual_of_zero_action_flies_as_the_filter_does():
     a = np.array([1.0, -0.4, 0.2])
     base = corrected.setpoint(np.zeros(3))
     assert corrected.setpoint(a) == pytest.approx(base + 0.5 * a) and corrected.kwargs()["residual"] == 0.5
+    corrected.set_command([0.0, 0.0, 0.0])
+    corrected.step(np.zeros(3))                # the stick let go: the hold's, no correction
+    assert corrected.setpoint(a).tolist() == corrected.setpoint(np.zeros(3)).tolist() == [0.0, 0.0, 0.0]
 
 
 def test_a_commanded_episode_saved_mid_flight_continues_bit_for_bit(tmp_path):

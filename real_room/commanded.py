@@ -5,7 +5,8 @@ real_room/commanded_eval.py flies the evaluation of RESULTS.md.
 CommandedEnv wraps a QuadEnv of the real room: the command joins the observation (real_room/
 sensors.py's "command" block) and controllers/pd.py's TrackPD flies a velocity setpoint. The
 agent's action a in [-1, 1]^3 moves the setpoint away from the command, on its own or as a
-correction of up to `residual` m/s on the rule-based filter's (controllers/prevention.py):
+correction of up to `residual` m/s on the rule-based filter's (controllers/prevention.py) while
+the stick is moved (let go, the drone holds where it is, uncorrected):
 
     setpoint = command + SETPOINT_REACH * a,        or     setpoint = prevent(command) + residual * a,
 
@@ -28,7 +29,7 @@ SETPOINT_REACH = np.array([2.5, 2.5, 1.0])   # m/s: how far the agent may move t
 WEIGHTS = {"alive": 1.0,           # + per decision flown: a crash costs the future
            "tracking": 0.25,       # x |v - command|^2, m/s, heading frame
            "clearance": 0.2,       # x sum over the rays of max(0, 1 / d - 1 / CLEAR), d in m
-           "correction": 0.02,     # x |a|^2: fly the command as it is where nothing is near
+           "correction": 0.1,      # x |a|^2: fly the command as it is where nothing is near
            "correction_change": 0.1}   # x |a - a_prev|^2: no jitter
 CLEAR = 1.0                        # m: a ray reading more than this costs nothing
 PILOTS = {"sticks": 0.5, "straight": 0.3, "pillar": 0.1, "vertical": 0.1}   # training: share of episodes
@@ -185,7 +186,8 @@ class CommandedEnv:
         command, a = self.obs[self.command_at:self.command_at + 3], np.clip(a, -1.0, 1.0)
         if self.prevent is None:
             return command + SETPOINT_REACH * a
-        return command + SETPOINT_REACH * self.prevent(self.obs) + self.residual * a
+        moving = float(np.any(command != 0.0))               # a stick let go is the hold's, uncorrected
+        return command + SETPOINT_REACH * self.prevent(self.obs) + moving * self.residual * a
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)

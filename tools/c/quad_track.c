@@ -74,18 +74,22 @@ static void prevent(const float obs[QUAD_POLICY_OBS_DIM], float v[3])
 
 /* CommandedEnv.setpoint: the command the observation holds, moved by a clipped to [-1, 1]:
    command + SETPOINT_REACH a, or, for a policy that corrects the filter (COMMAND_RESIDUAL > 0),
-   prevent(command) + COMMAND_RESIDUAL a -> sp (3,) m/s */
+   prevent(command) + COMMAND_RESIDUAL a while the stick is moved (let go: the hold's, with no
+   correction) -> sp (3,) m/s */
 static void setpoint(const float obs[QUAD_POLICY_OBS_DIM], const float action[QUAD_POLICY_ACT_DIM],
                      float sp[3])
 {
-    int filtered = QUAD_COMMAND_RESIDUAL > 0.0f;
+    int filtered = QUAD_COMMAND_RESIDUAL > 0.0f, moving = 0;
 
-    for (int k = 0; k < 3; k++)
+    for (int k = 0; k < 3; k++) {
         sp[k] = obs[QUAD_COMMAND_AT + k];
+        moving = moving || sp[k] != 0.0f;
+    }
     if (filtered)
         prevent(obs, sp);
     for (int k = 0; k < 3; k++)
-        sp[k] += (filtered ? QUAD_COMMAND_RESIDUAL : REACH[k]) * clampf(action[k], -1.0f, 1.0f);
+        if (!filtered || moving)
+            sp[k] += (filtered ? QUAD_COMMAND_RESIDUAL : REACH[k]) * clampf(action[k], -1.0f, 1.0f);
 }
 
 /* TrackPD.flow_velocity: the observation's flow velocity less its low-passed rotation error,
