@@ -3388,7 +3388,7 @@ import sys
 from PIL import Image
 import numpy as np
 from tools import watch
-watch.PILOT_SECONDS = 1.0                                  # a short flight: 26 frames at 25 a second
+watch.PILOT_SECONDS = 0.2                                  # a short flight: 6 frames at 25 a second
 watch.PILOT_START = dict(watch.PILOT_START, pos=[3.8, 0.0, 2.5])   # 0.7 m from the +x wall, facing it
 sys.exit(watch.main(["--gif", sys.argv[1], "--checkpoint", sys.argv[2]]))
 """
@@ -3410,4 +3410,4 @@ def test_the_commanded_gif_draws_each_ray_red_under_a_metre(tmp_path):
     gif = Image.open(tmp_path / "p.gif")
     frame = np.array(gif.convert("RGB")).astype(int)
     red = (frame[..., 0] > 180) & (frame[..., 1] < 60) & (frame[..., 2] < 60)     # the rays within 1 m
-    assert gif.n_frames == 26 and red.sum() > 20 and "a pilot at the +x wall" in p.stdout   # 0 s to 1 s
+    assert gif.n_frames == 6 and red.sum() > 20 and "a pilot at the +x wall" in p.stdout   # 0 s to 0.2 s

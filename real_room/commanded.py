@@ -11,11 +11,11 @@ the stick is moved (let go, the drone holds where it is, uncorrected):
     setpoint = command + SETPOINT_REACH * a,        or     setpoint = prevent(command) + residual * a,
 
 so an agent whose actions are near 0 (ddpg_numpy's actor at its start) flies the command as it
-is, into any wall, or as the filter flies it. The reward (commanded_terms) pays for
-each decision flown, charges the squared error between the drone's velocity and the command
+is, into any wall, or as the filter flies it. The reward (commanded_terms) pays for each
+decision flown, charges the squared error between the drone's velocity and the command
 (tracking), each ray nearer than 1 m (clearance, growing without bound at contact), the size of
-the correction and its change; a contact ends the episode at -penalty. In training a pilot of PILOTS flies
-each episode. The rule-based way flies the same environment: controllers/prevention.py's filter.
+the correction and its change; a contact ends the episode at -penalty. In training a pilot of
+PILOTS flies each episode.
 """
 import math
 
@@ -76,8 +76,8 @@ def random_stick(rng):
 
 
 class Pilot:
-    """A pilot's commands over an episode: a stick moved every HOLD_S (random sticks), or one
-    command held throughout. start(): the reset options it flies from (None: Table III's)."""
+    """A pilot's commands over an episode: kind "sticks", a stick moved every HOLD_S; "held", one
+    command throughout. Its randomness is the environment's generator."""
 
     def __init__(self, kind, rng, command=None):
         self.kind, self.rng, self.left = kind, rng, 0.0

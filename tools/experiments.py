@@ -52,6 +52,9 @@ EXPERIMENTS = {
     "robust-cap-0.5": (ROBUST + ["--residual", "0.5"], (0, 1, 2),
                        "the robust preset with corrections of up to 0.5 of u, not 0.15: does a larger "
                        "correction fly the hardest rows better?"),
+    "commanded": (["--preset", "commanded"], (0, 1, 2),
+                  "commanded flight: a learned correction on the rule-based filter's setpoint "
+                  "(pretrained/commanded.npz is seed 0)"),
     "paper-reward": (EARLIER_STOP + ["--reward", "paper", "--collision-penalty", "5000"], (0, 1),
                      "what if the reward is eq. (10), yaw left out?"),
     "100hz": (EARLIER_STOP + ["--action-repeat", "1"], (0, 1), "why 50 Hz decisions?"),

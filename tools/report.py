@@ -73,6 +73,7 @@ WALKTHROUGH_EXERCISES = [   # (number, question, its experiments) of WALKTHROUGH
     (13, "Do velocity penalties alone stop the spin?", ["paper-velocity"]),
     (14, "Does the failure survive ten million decisions?", ["paper-10m"]),
     (15, "Would PPO do better?", ["ppo-paper", "ppo-improved"]),
+    (16, "Why does it stop there?", ["commanded"]),
 ]
 
 
@@ -435,9 +436,9 @@ def commanded_seeds(results):
     """Each seed's policy on the commanded test: its contact-free flights, row by row."""
     seeds = need(results, "commanded")[0]["seeds"]
     rows = list(seeds[0]["best"]["commanded"])
-    return ("Each seed of `python -m tools.experiments commanded`, contact-free of 20 row by row ("
-            + ", ".join(rows) + "): " + "; ".join(f"seed {s['seed']}: " + ", ".join(
-                str(s["best"]["commanded"][r]["contact_free"]) for r in rows) + f" ({s['wall_minutes']:.1f} min)"
+    return ("Each seed of `python -m tools.experiments commanded`, contact-free of 20 in the rows above, "
+            "top to bottom: " + "; ".join(f"seed {s['seed']}: " + " / ".join(
+                str(s["best"]["commanded"][r]["contact_free"]) for r in rows) + f" (trained {s['wall_minutes']:.1f} min)"
                 for s in seeds) + ".")
 
 
@@ -466,7 +467,8 @@ def blocks(results):
            "real-room bar": real_room_bar_table(need(results, "robust")[0]), "real room": real_room_table(results),
            "open questions": open_questions_table(results), "silent bugs": bugs_table(results),
            "export": export_table(need(results, "export")[0]),
-           "bench": bench_in_short(results),
+           "bench": bench_in_short(results), "commanded": commanded_table(results),
+           "commanded seeds": commanded_seeds(results),
            "machine time": machine_time(results), "headline": headline(results),
            "command times": command_times(results), "exercise plan": exercise_plan(results),
            "exercise: paper": results_table(results, ("random", "paper", "improved")),
