@@ -1373,12 +1373,15 @@ def test_shipped_model_loads_and_flies_table_III_starts():
     assert r["survived"] and r["time"] == pytest.approx(20.0)      # export's tests fly ten more
 
 
-def test_shipped_robust_model_is_the_real_room_one_and_outflies_the_improved_in_a_4_m_s_wind():
+def test_shipped_models_are_their_presets_and_the_robust_outflies_the_improved_in_a_4_m_s_wind():
     from real_room import stress
     path = stress.SHIPPED["robust"]
     assert os.path.getsize(path) < 1_000_000
     agent, improved = dd.DDPG.load(path), dd.DDPG.load(stress.SHIPPED["improved"])
-    for policy, given in ((agent, {"preset": "robust"}), (improved, {"reward": "improved"})):
+    from real_room import commanded_eval
+    commanded = dd.DDPG.load(commanded_eval.SHIPPED)
+    for policy, given in ((agent, {"preset": "robust"}), (improved, {"reward": "improved"}),
+                          (commanded, {"preset": "commanded"})):
         made_by = train.new_config(dict(given, seed=0))      # python train.py --preset robust --seed 0
         assert {k: policy.meta["config"][k] for k in train.SETTINGS} == {k: made_by[k] for k in train.SETTINGS}
     assert evaluate.make_env(**agent.env_kwargs).world is None      # kwargs: the paper's room
@@ -1601,8 +1604,9 @@ def test_gymnasium_missing_gives_the_install_hint(monkeypatch):
     monkeypatch.delitem(sys.modules, "class_kit.gymnasium_env", raising=False)
     with pytest.raises(ImportError, match="pip install gymnasium"):
         importlib.import_module("class_kit.gymnasium_env")
-    code = "import sys; sys.modules['gymnasium'] = None; import env, ddpg_numpy, train, evaluate"
-    assert subprocess.run([sys.executable, "-c", code], cwd=HERE).returncode == 0   # never needed
+    modules = project_modules()                   # and nothing else of the repository needs it
+    needs = {m for m, f in modules.items() if "gymnasium" in third_party_imports(f)}
+    assert needs == {"class_kit.gymnasium_env", "class_kit.ppo"}, needs
 
 
 def test_ppo_without_its_optional_packages_says_how_to_install_them(capsys, monkeypatch):
@@ -2123,6 +2127,18 @@ def project_modules():
     files = [f for f in os.listdir(HERE) if f.endswith(".py") and f != "test_all.py"]
     files += [os.path.join(d, f) for d in FOLDERS for f in os.listdir(os.path.join(HERE, d)) if f.endswith(".py")]
     return {f[:-3].replace(os.sep, ".").removesuffix(".__init__"): f for f in files}
+
+
+def third_party_imports(path):
+    """The top names of every module a file imports, anywhere in it (gymnasium, torch, ...)."""
+    import ast
+    names = set()
+    for node in ast.walk(ast.parse(open(os.path.join(HERE, path)).read())):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module.split(".")[0])
+    return names
 
 
 def project_imports(path, modules=None):
@@ -2721,15 +2737,15 @@ def test_a_residual_run_trains_and_resumes(tmp_path):
     assert dd.DDPG.load(os.path.join(out, "checkpoint.npz")).env_kwargs["residual"] == train.ROBUST["residual"]
 
 
-def test_a_residual_on_an_environment_hold_pd_cannot_fly_is_refused_in_one_line(tmp_path):
+def test_a_residual_on_an_environment_hold_pd_cannot_fly_is_refused_in_one_line(tmp_path, capsys):
     with pytest.raises(ValueError, match="needs --action hover"):
         evaluate.make_env(action="hover", obs_extras=["prev_action", "flow", "flow_velocity"], residual=0.5)
     with pytest.raises(ValueError, match="needs --action hover"):
         evaluate.make_env(obs_extras=RESIDUAL_EXTRAS, residual=0.5)   # rotor commands, not u
-    p = subprocess.run([sys.executable, os.path.join(HERE, "train.py"), "--preset", "robust", "--obs-extras",
-                        "prev_action,range_delta", "--out", str(tmp_path / "run")], capture_output=True, text=True)
-    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "argument --residual: needs" in p.stderr
-    assert not (tmp_path / "run").exists()
+    assert train.main(["--preset", "robust", "--obs-extras", "prev_action,range_delta", "--out",
+                       str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "argument --residual: needs" in err and not (tmp_path / "run").exists()
 
 
 def test_flow_velocity_solves_the_flow_reading_for_the_velocity_by_hand():
