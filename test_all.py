@@ -10,6 +10,7 @@ import runs  # noqa: I001  (first: the same float kernels as the programs the te
 
 import copy
 import csv
+import ctypes
 import glob
 import importlib
 import json
@@ -2267,7 +2268,6 @@ def measured(name):
 def c_memory(library, e):
     """(reset(), observe(base, prev_action, command=None) -> obs (S,)): the library's quad_memory
     functions on one struct quad_memory, laid out as quad_memory.h declares it."""
-    import ctypes
     n = e.n_ranges
 
     class QuadMemory(ctypes.Structure):
@@ -2874,21 +2874,28 @@ def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, cap
     assert len(err) == 1 and "flow_velocity has no C version" in err[0]
 
 
-def c_hold(library):
-    """(reset(), command(obs, action) -> rotor commands (4,)): the library's quad_hold functions on
-    one struct quad_hold, laid out as quad_hold.h declares it."""
-    import ctypes
+class QuadHold(ctypes.Structure):        # struct quad_hold, as tools/c/quad_hold.h lays it out
+    _fields_ = [("sum", ctypes.c_float * 3), ("climb", ctypes.c_float), ("climb_seen", ctypes.c_int)]
 
-    class QuadHold(ctypes.Structure):
-        _fields_ = [("sum", ctypes.c_float * 3), ("climb", ctypes.c_float), ("climb_seen", ctypes.c_int)]
-    h, lib = QuadHold(), ctypes.CDLL(library)
-    lib.quad_hold_reset.argtypes, lib.quad_hold_command.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
+
+class QuadTrack(ctypes.Structure):       # struct quad_track, as tools/c/quad_track.h lays it out
+    _fields_ = [("hold", QuadHold), ("ref", ctypes.c_float * 3), ("gyro", ctypes.c_float * 3),
+                ("late", ctypes.c_float * 2), ("v", ctypes.c_float * 2), ("gyro_seen", ctypes.c_int),
+                ("v_seen", ctypes.c_int)]
+
+
+def c_controller(library, name, struct):
+    """(reset(), command(obs, action) -> rotor commands (4,)): the library's {name}_reset and
+    {name}_command on one struct of the given layout."""
+    state, lib = struct(), ctypes.CDLL(library)
+    reset, step = getattr(lib, name + "_reset"), getattr(lib, name + "_command")
+    reset.argtypes, step.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
 
     def command(obs, action):
         obs32, a32, rotor32 = np.array(obs, np.float32), np.array(action, np.float32), np.zeros(4, np.float32)
-        lib.quad_hold_command(ctypes.addressof(h), obs32.ctypes.data, a32.ctypes.data, rotor32.ctypes.data)
+        step(ctypes.addressof(state), obs32.ctypes.data, a32.ctypes.data, rotor32.ctypes.data)
         return rotor32
-    return (lambda: lib.quad_hold_reset(ctypes.addressof(h))), command
+    return (lambda: reset(ctypes.addressof(state))), command
 
 
 def residual_export(e, folder, c_files=("quad_hold.c", "quad_memory.c", "quad_policy.c")):
@@ -2948,7 +2955,7 @@ def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_fligh
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
     e = residual_env(0.5)                            # no world: no latency, no motor lag
     library = residual_export(e, tmp_path)
-    (reset, command), (reset_chain, chain) = c_hold(library), c_hold(library)
+    (reset, command), (reset_chain, chain) = c_controller(library, "quad_hold", QuadHold), c_controller(library, "quad_hold", QuadHold)
     reset_memory, observe = c_memory(library, e)
     gaps, chained, blind, clipped, at = [], [], 0, 0, pd.flow_valid_at(e)
     for seen, sent, rotors in residual_flights(e, np.random.default_rng(2)):
@@ -2965,28 +2972,6 @@ def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_fligh
     # magnifies the rounding of its inputs; both stay well under the bound
     assert max(gaps) < 1e-5, f"quad_hold_command is {max(gaps):.2g} away from ResidualEnv's rotors"
     assert max(chained) < 1e-5, f"memory and hold in C are {max(chained):.2g} away from ResidualEnv's"
-
-
-def c_track(library):
-    """(reset(), command(obs, action) -> rotor commands (4,)): the library's quad_track functions on
-    one struct quad_track, laid out as quad_track.h declares it."""
-    import ctypes
-
-    class QuadHold(ctypes.Structure):
-        _fields_ = [("sum", ctypes.c_float * 3), ("climb", ctypes.c_float), ("climb_seen", ctypes.c_int)]
-
-    class QuadTrack(ctypes.Structure):
-        _fields_ = [("hold", QuadHold), ("ref", ctypes.c_float * 3), ("gyro", ctypes.c_float * 3),
-                    ("late", ctypes.c_float * 2), ("v", ctypes.c_float * 2), ("gyro_seen", ctypes.c_int),
-                    ("v_seen", ctypes.c_int)]
-    t, lib = QuadTrack(), ctypes.CDLL(library)
-    lib.quad_track_reset.argtypes, lib.quad_track_command.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 4
-
-    def command(obs, action):
-        obs32, a32, rotor32 = np.array(obs, np.float32), np.array(action, np.float32), np.zeros(4, np.float32)
-        lib.quad_track_command(ctypes.addressof(t), obs32.ctypes.data, a32.ctypes.data, rotor32.ctypes.data)
-        return rotor32
-    return (lambda: lib.quad_track_reset(ctypes.addressof(t))), command
 
 
 # (seed, reset options, the command set at half time): a Table III start, the stick let go and
@@ -3056,7 +3041,7 @@ def test_quad_memory_in_c_puts_the_pilots_command_into_the_observation_as_env_py
 
 def test_quad_track_in_c_sends_the_rotors_what_commanded_env_sends_over_real_flights(c_commanded):
     for residual, (e, library, flights) in c_commanded.items():
-        (reset, command), (reset_chain, chain) = c_track(library), c_track(library)
+        (reset, command), (reset_chain, chain) = c_controller(library, "quad_track", QuadTrack), c_controller(library, "quad_track", QuadTrack)
         reset_memory, observe = c_memory(library, e)
         gaps, chained, at = [], [], pd.flow_valid_at(e)
         blind = held = cut = clipped = 0
@@ -3083,7 +3068,7 @@ def test_quad_track_in_c_sends_the_rotors_what_commanded_env_sends_over_real_fli
 def test_quad_track_in_c_cuts_where_only_the_second_pass_of_the_filter_cuts(c_commanded):
     from controllers import prevention
     e, library, flights = c_commanded[0.5]
-    reset, command = c_track(library)
+    reset, command = c_controller(library, "quad_track", QuadTrack)
     obs, a = flights[0][0][40].copy(), np.array([0.2, -0.3, 0.1])   # a real reading, level, the deck seeing
     obs[15:15 + e.n_ranges] = quadenv.RANGE_CUTOFF                   # nothing seen but a wall 1 m off at +y
     obs[15 + 2], obs[15 + 7] = 1.0, 0.6                               # and a pillar 0.6 m off at +x-y
