@@ -417,12 +417,12 @@ COMMANDED_CELLS = {"closest_m": "closest {:.2f} m", "along_mps": "along {:.2f} m
 
 
 def commanded_cell(cell, row):
-    """'20/20, closest 0.45 m' (the row's own numbers; hover: drift and speed; yaw rate if 5 deg/s or more)."""
+    """'20/20, closest 0.45 m' (the row's own numbers; hover: drift and speed; sticks: RMSE and yaw rate)."""
     parts = [f"{cell['contact_free']}/{cell['flights']}"]
     if row == "hover":
         parts.append(f"drift {cell['drift_m']:.2f} m, {cell['mean_speed']:.2f} m/s")
     parts += [fmt.format(cell[k]) for k, fmt in COMMANDED_CELLS.items() if k in cell and not (k == "along_mps" and "30 deg" not in row)]
-    return ", ".join(parts + ([f"yaw {cell['yaw_rate_dps']:.0f} deg/s"] if cell["yaw_rate_dps"] >= 5 else []))
+    return ", ".join(parts + ([f"yaw {cell['yaw_rate_dps']:.1f} deg/s"] if "rmse_mps" in cell else []))
 
 
 def commanded_table(results):
