@@ -2258,10 +2258,10 @@ def measured(name):
     """The numbers results/export.json holds for a shipped policy, if they are of its checkpoint."""
     from tools import export
     path = os.path.join(HERE, "results", "export.json")
-    assert os.path.isfile(path), "no results/export.json: run python export.py --measure results/export.json"
+    assert os.path.isfile(path), "no results/export.json: run python -m tools.export --measure results/export.json"
     numbers = json.load(open(path))["policies"][name]
     assert numbers["sha256"] == export.sha256(export.SHIPPED[name]), \
-        f"results/export.json measured another {name}.npz: run python export.py --measure results/export.json"
+        f"results/export.json measured another {name}.npz: run python -m tools.export --measure results/export.json"
     return numbers
 
 
@@ -2338,7 +2338,7 @@ def test_quad_policy_in_c_equals_ddpg_act_on_observations_of_real_flights(c_flig
 
 
 def test_quad_policy_in_c_flies_the_table_III_starts_as_numpy_does(c_flights):
-    # numpy's own flights of all 10 starts, and the C's, are export.py --measure's: results/export.json
+    # numpy's own flights of all 10 starts, and the C's, are python -m tools.export --measure: results/export.json
     for name, flights in c_flights.items():
         crashed = [evaluate.TEST_SEEDS + i for i, (_, _, _, ok, _) in enumerate(flights) if not ok]
         numbers = measured(name)["table_iii_flights"]

@@ -51,7 +51,7 @@ def budget_minutes(results_dir, preset):
     path = os.path.join(results_dir, f"{preset}.json")
     if not os.path.isfile(path):
         runs.fail(f"{path}: no results of the {preset} preset to take the budget from "
-                  f"(python experiments.py {preset} --results-dir {results_dir})")
+                  f"(python -m tools.experiments {preset} --results-dir {results_dir})")
     return float(np.median([s["wall_minutes"] for s in json.load(open(path))["seeds"]]))
 
 

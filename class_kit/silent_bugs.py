@@ -3,7 +3,7 @@
 One-line mistakes a student is likely to make in DDPG. None of them raises an error; each
 shows only in the learning curves. Each is applied from here to the reference for one run
 of train.py: ddpg_numpy.py and train.py stay as they are. The walkthrough shows each bug's
-curves and asks which bug gave them (python experiments.py bug-NAME trains its seeds).
+curves and asks which bug gave them (python -m tools.experiments bug-NAME trains its seeds).
 """
 import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
 

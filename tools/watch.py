@@ -1,4 +1,4 @@
-"""Watch the drone: python watch.py --viewer | --gif FILE | --coverage [--out DIR]
+"""Watch the drone: python -m tools.watch --viewer | --gif FILE | --coverage [--out DIR]
 
 --viewer flies a controller in MuJoCo's interactive viewer, in real time, episode after
 episode; --gif writes one flight from the chase camera (needs an OpenGL context, e.g.
