@@ -3228,6 +3228,7 @@ def test_the_filter_caps_the_speed_toward_a_wall_at_its_stopping_speed_and_lets_
     ranges[0] = 1.0                            # something 1 m ahead (+x), nothing else seen
     slanted = prevention.prevent([1.5, 1.0, 0.0], ranges, directions, 2.0)
     assert slanted.tolist() == pytest.approx([prevention.stopping_speed(1.0), 1.0, 0.0])   # slides along +y
+    assert f"about {prevention.stopping_speed(1.0):.2f} m/s at a = 2" in open(os.path.join(HERE, "WALKTHROUGH.md")).read()   # exercise 16
     assert prevention.prevent([-1.5, 0.0, 0.3], ranges, directions, 2.0).tolist() == [-1.5, 0.0, 0.3]   # away
     assert prevention.prevent([0, 0, 0.5], np.full(14, 3.0), directions, None)[2] == 0.0   # blind: no climb
     assert prevention.prevent([0, 0, 0.5], np.full(14, 3.0), directions, k["ceiling"])[2] == pytest.approx(0.0)
