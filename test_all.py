@@ -2183,13 +2183,20 @@ def test_the_top_level_is_the_paper_and_imports_run_one_way():
 C_FLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-shared", "-fPIC"]   # warnings fail
 
 
-def compile_or_fail(sources, library):
-    """cc C_FLAGS sources -> library; a compile error fails the test with the compiler's message."""
-    done = subprocess.run(["cc", *C_FLAGS, "-o", str(library), *sources, "-lm"], capture_output=True,
-                          text=True)
-    if done.returncode != 0:
-        pytest.fail(f"cc refused {' '.join(sources)}:\n{done.stderr}", pytrace=False)
-    return str(library)
+def compile_or_fail(*jobs):
+    """cc C_FLAGS sources -> library for each (sources, library) of jobs, all at once (one per
+    core): the libraries' paths. A compile error fails the test with the compiler's message."""
+    started = [(sources, subprocess.Popen(["cc", *C_FLAGS, "-o", str(library), *sources, "-lm"],
+                                          stderr=subprocess.PIPE, text=True)) for sources, library in jobs]
+    for sources, p in started:
+        refused = p.communicate()[1]
+        if p.returncode != 0:
+            pytest.fail(f"cc refused {' '.join(sources)}:\n{refused}", pytrace=False)
+    return [str(library) for _, library in jobs]
+
+
+def c_sources(files):
+    return [f for f in files if f.endswith(".c")]
 
 
 @pytest.fixture(scope="module")
@@ -2199,15 +2206,16 @@ def c_exports(tmp_path_factory):
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
     from tools import export
-    exports = {}
+    exports, jobs = {}, []
     for name, path in export.SHIPPED.items():
         agent, e = export.load_agent(path)
-        built = {}
+        exports[name] = agent, e, {}
         for kind in ("float", "int8"):
             out = tmp_path_factory.mktemp(f"{name}-{kind}")
             files = export.write_export(agent, e, path, str(out), int8=kind == "int8")
-            built[kind] = out, compile_or_fail([f for f in files if f.endswith(".c")], out / "libquad.so")
-        exports[name] = agent, e, built
+            exports[name][2][kind] = out, str(out / "libquad.so")
+            jobs.append((c_sources(files), out / "libquad.so"))
+    compile_or_fail(*jobs)
     return exports
 
 
@@ -2375,7 +2383,7 @@ def test_quad_policy_in_c_equals_ddpg_act_for_each_output_kind_of_the_actor(tmp_
     from tools import export
     e = QuadEnv()                                        # the paper's 29 inputs, rotors in [0, 1]
     obs = np.array([e.reset(seed=i, options={"init": "test"})[0] for i in range(50)])   # (50, 29)
-    rng = np.random.default_rng(0)
+    rng, agents, jobs = np.random.default_rng(0), {}, []
     for out in ("clip", "sigmoid", "tanh"):
         agent = DDPG(29, 4, seed=1, buffer_size=10, actor_out=out, obs_scale=e.obs_scale())
         agent.actor.params["W3"] *= 1000                 # outputs across the box and past it
@@ -2383,10 +2391,12 @@ def test_quad_policy_in_c_equals_ddpg_act_for_each_output_kind_of_the_actor(tmp_
         agent.env_kwargs = e.kwargs()
         path = str(tmp_path / f"{out}.npz")
         agent.save(path)
-        agent, e = export.load_agent(path)
-        files = export.write_export(agent, e, path, str(tmp_path / out))
-        sources = [f for f in files if f.endswith(".c")]                   # quad_policy.c alone: no memory
-        c = export.c_policy(compile_or_fail(sources, tmp_path / f"{out}.so"), 29, 4)
+        agents[out], e = export.load_agent(path)
+        sources = c_sources(export.write_export(agents[out], e, path, str(tmp_path / out)))
+        assert [os.path.basename(f) for f in sources] == ["quad_policy.c"]   # no memory
+        jobs.append((sources, tmp_path / f"{out}.so"))
+    for (out, agent), library in zip(agents.items(), compile_or_fail(*jobs)):
+        c = export.c_policy(library, 29, 4)
         s = obs + rng.normal(0.0, 0.1, obs.shape)         # (50, 29)
         acted = np.array([agent.act(o) for o in s])
         assert np.abs(np.array([c(o) for o in s]) - acted).max() < 1e-5, out
@@ -2417,8 +2427,16 @@ def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seei
     agent.env_kwargs = e.kwargs()
     agent.save(str(tmp_path / "every.npz"))
     agent, e = export.load_agent(str(tmp_path / "every.npz"))
-    files = export.write_export(agent, e, str(tmp_path / "every.npz"), str(tmp_path / "c"))
-    reset, observe = c_memory(compile_or_fail([f for f in files if f.endswith(".c")], tmp_path / "lib.so"), e)
+    jobs = [(c_sources(export.write_export(agent, e, str(tmp_path / "every.npz"), str(tmp_path / "c"))),
+             tmp_path / "lib.so")]
+    for extras in (["flow", "flow_climb"], ["range_delta"]):          # what each block reads, alone
+        alone = evaluate.make_env(reward="improved", action="hover", obs_extras=extras)
+        agent = DDPG(alone.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0)
+        agent.env_kwargs = alone.kwargs()
+        agent.save(str(tmp_path / "alone.npz"))
+        files = export.write_export(agent, alone, str(tmp_path / "alone.npz"), str(tmp_path / extras[-1]))
+        jobs.append((c_sources(files), tmp_path / f"{extras[-1]}.so"))     # each compiles on its own
+    reset, observe = c_memory(compile_or_fail(*jobs)[0], e)
     rng, blind = np.random.default_rng(0), 0
     for seed, start in ((0, {"init": "test"}), (1, {"init": "test"}), (2, {"pos": [1.0, -1.0, 4.4], **STILL})):
         obs, _ = e.reset(seed=seed, options=start)                # the last starts above the ranger's 4 m
@@ -2436,13 +2454,6 @@ def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seei
         blind += int(sum(o[-4] == 0.0 for o in seen))              # the flow deck's valid flag
         assert np.ptp([o[-3:-1] for o in seen]) > 0.05 and np.ptp([o[-1] for o in seen]) > 0.05  # it moved
     assert blind > 0                                                # and some readings were blind
-    for extras in (["flow", "flow_climb"], ["range_delta"]):          # what each block reads, alone
-        e = evaluate.make_env(reward="improved", action="hover", obs_extras=extras)
-        agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0)
-        agent.env_kwargs = e.kwargs()
-        agent.save(str(tmp_path / "alone.npz"))
-        files = export.write_export(agent, e, str(tmp_path / "alone.npz"), str(tmp_path / extras[-1]))
-        compile_or_fail([f for f in files if f.endswith(".c")], tmp_path / f"{extras[-1]}.so")
 
 
 def test_export_measure_measures_the_commanded_policy_once_it_is_shipped(tmp_path, monkeypatch):
@@ -2900,8 +2911,8 @@ def c_controller(library, name, struct):
 
 def residual_export(e, folder, c_files=("quad_hold.c", "quad_memory.c", "quad_policy.c")):
     """A residual (or commanded) policy of environment e (an untrained actor), saved, exported by
-    export.py's command line into folder/c, checked to need the C files c_files, and compiled:
-    the library's path."""
+    export.py's command line into folder/c and checked to need the C files c_files: the job
+    (sources, library) that compiles it."""
     from tools import export
     agent = DDPG(e.obs_dim, e.act_dim, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0,
                  obs_scale=e.obs_scale())
@@ -2910,7 +2921,7 @@ def residual_export(e, folder, c_files=("quad_hold.c", "quad_memory.c", "quad_po
     assert export.main([str(folder / "res.npz"), "--out", str(folder / "c")]) == 0
     sources = sorted(str(p) for p in (folder / "c").glob("*.c"))
     assert [os.path.basename(p) for p in sources] == list(c_files)
-    return compile_or_fail(sources, folder / "lib.so")
+    return sources, folder / "lib.so"
 
 
 # a Table III start; one near the +x wall just under the flow deck's 4 m, rising out of its reach
@@ -2940,7 +2951,7 @@ def test_quad_memory_in_c_builds_the_unbiased_flow_velocity_as_env_py_does_over_
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
     e = residual_env(0.5, world=quadworld.World({"noise": 3.0}))   # the gyro reads a bias
-    reset, observe = c_memory(residual_export(e, tmp_path), e)
+    reset, observe = c_memory(*compile_or_fail(residual_export(e, tmp_path)), e)
     for seen, _, rotors in residual_flights(e, np.random.default_rng(1)):
         reset()                                   # a residual policy's prev_action: the rotor commands sent
         built = [observe(seen[0], None)] + [observe(o, r) for o, r in zip(seen[1:], rotors)]
@@ -2954,7 +2965,7 @@ def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_fligh
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
     e = residual_env(0.5)                            # no world: no latency, no motor lag
-    library = residual_export(e, tmp_path)
+    library, = compile_or_fail(residual_export(e, tmp_path))
     (reset, command), (reset_chain, chain) = c_controller(library, "quad_hold", QuadHold), c_controller(library, "quad_hold", QuadHold)
     reset_memory, observe = c_memory(library, e)
     gaps, chained, blind, clipped, at = [], [], 0, 0, pd.flow_valid_at(e)
@@ -3015,13 +3026,14 @@ def c_commanded(tmp_path_factory):
     range_delta too: {residual: (env, library, flights)}."""
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    built, preset = {}, train.COMMANDED["obs_extras"]
+    envs, preset = {}, train.COMMANDED["obs_extras"]
     for residual, extras in ((0.5, preset), (0.0, "prev_action,range_delta," + preset)):
-        e = commanded_env(residual=residual, obs_extras=extras)
-        library = residual_export(e, tmp_path_factory.mktemp(f"commanded-{residual}"),
-                                  ("quad_hold.c", "quad_memory.c", "quad_policy.c", "quad_track.c"))
-        built[residual] = e, library, commanded_flights(e, np.random.default_rng(4))
-    return built
+        envs[residual] = commanded_env(residual=residual, obs_extras=extras)
+    libraries = compile_or_fail(*[residual_export(e, tmp_path_factory.mktemp(f"commanded-{residual}"),
+                                                  ("quad_hold.c", "quad_memory.c", "quad_policy.c", "quad_track.c"))
+                                  for residual, e in envs.items()])
+    return {residual: (e, library, commanded_flights(e, np.random.default_rng(4)))
+            for (residual, e), library in zip(envs.items(), libraries)}
 
 
 def test_quad_memory_in_c_puts_the_pilots_command_into_the_observation_as_env_py_does(c_commanded):
