@@ -2088,7 +2088,12 @@ def test_every_pointer_of_the_docs_names_a_file_and_a_name_that_exist():
             for part in name.split("."):
                 assert hasattr(obj, part), f"{doc}: {path}.py has no {name}"
                 obj = getattr(obj, part)
+        for image in re.findall(r"!\[[^]]*\]\(([^)]+)\)", text):
+            assert os.path.isfile(os.path.join(HERE, image)), f"{doc} shows {image}, which is not here"
     assert len(open(os.path.join(HERE, "README.md")).read().splitlines()) <= 250   # a front door
+    drawn = open(os.path.join(HERE, "tools", "report.py")).read()   # each figure of results/ shown is
+    for name in re.findall(r"\]\(results/(\w+\.png)\)", open(os.path.join(HERE, "RESULTS.md")).read()):
+        assert f'drawn["{name}"]' in drawn, f"RESULTS.md shows results/{name}: the report does not redraw it"
 
 
 def test_every_command_of_the_docs_names_a_program_that_exists():

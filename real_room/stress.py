@@ -111,9 +111,9 @@ def flight_lines(name, results):
     return "\n".join(lines)
 
 
-def save_stress_figure(cells, out, seconds, sources):
+def stress_figure(cells, seconds, sources):
     """A heatmap: a row per controller, a column per condition, n/N contact-free in each cell;
-    sources: {controller: its checkpoint}, named beside its row."""
+    sources: {controller: its checkpoint}, named beside its row. The figure, to save."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -132,9 +132,7 @@ def save_stress_figure(cells, out, seconds, sources):
     ax.set_title(f"Stress test: flights contact-free for {seconds:g} s of {flights} Table III starts "
                  f"(seeds {STRESS_SEEDS}-{STRESS_SEEDS + flights - 1})", fontsize=10)
     fig.tight_layout()
-    path = figures.savefig(fig, out, "stress.png")
-    plt.close(fig)
-    return path
+    return fig
 
 
 def stress_controllers(names, chosen, checkpoint, run):
@@ -205,7 +203,8 @@ def main(argv=None):
             runs.write_json(args.json, cells)
         if not (args.no_figures or args.flights):
             os.makedirs(args.out, exist_ok=True)
-            print(f"wrote {save_stress_figure(cells, args.out, args.max_steps * 0.01, sources)}")
+            fig = stress_figure(cells, args.max_steps * 0.01, sources)
+            print(f"wrote {figures.savefig(fig, args.out, 'stress.png')}")
         return 0
     except runs.BadInput as e:
         return runs.report_bad_input("real_room.stress", e)

@@ -522,7 +522,8 @@ def figure_bytes(fig):
 
 def report_figures(results):
     """{file name: PNG bytes}: learning_curves.png (a panel per preset), ablations.png (each departure
-    against the improved preset) and bugs.png (the silent bugs' curves, the walkthrough's part 3)."""
+    against the improved preset), bugs.png (the silent bugs' curves, the walkthrough's part 3) and
+    stress.png (results/stress.json as a heatmap)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -555,6 +556,8 @@ def report_figures(results):
     fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside lower center", ncol=6, frameon=False)
     fig.suptitle("Which bug gives which curves? Each bug's seeds, a line each, a dot at the kept policy")
     drawn["bugs.png"] = figure_bytes(fig)
+    shipped = {name: evaluate.shown_path(path) for name, path in stress.SHIPPED.items()}
+    drawn["stress.png"] = figure_bytes(stress.stress_figure(need(results, "stress")[0], stress.quadenv.MAX_STEPS * 0.01, shipped))
     plt.close("all")
     return drawn
 
