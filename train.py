@@ -118,7 +118,7 @@ COMMANDED = dict(ROBUST, reward="commanded",  # its own reward: tracking, cleara
                  obs_extras="command,range_rate,flow,flow_velocity,flow_position,flow_climb",
                  residual=0.25,    # m/s: a correction on the rule-based filter's setpoint (0.5 flew worse)
                  hold_weight=0.0, confirm_starts=0,
-                 episodes=1800)    # about 27 minutes on one core
+                 episodes=1800)    # 22.6 to 24.3 min on one core (results/commanded.json)
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST, "commanded": COMMANDED}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
 CONFIRM_SEED = 60_000      # confirmation start i uses seed 60000 + i: nor validation's

@@ -38,11 +38,11 @@ def pd_controller(dt):
     def act(obs):
         R, r = obs[:9], obs[15:21]                            # r: +x -x +y -y up down
         tilt = R[8]                                           # R22: cos of the tilt
-        z = r[5] * tilt if r[5] < 2.9 else (6.0 - r[4] * tilt if r[4] < 2.9 else k["z_ref"])
+        z = r[5] * tilt if r[5] < SEEN else (6.0 - r[4] * tilt if r[4] < SEEN else k["z_ref"])
         prev = memory.get("prev", (z, r))
         vz = (z - prev[0]) / dt                               # height rate from the ranges
         # velocity toward each wall from the change of its range; 0 where nothing is seen
-        seen = (r[:4] < 2.9) & (prev[1][:4] < 2.9)
+        seen = (r[:4] < SEEN) & (prev[1][:4] < SEEN)
         dr = np.where(seen, (r[:4] - prev[1][:4]) / dt, 0.0)
         vx, vy = (dr[1] - dr[0]) / 2, (dr[3] - dr[2]) / 2
         memory["prev"] = (z, r.copy())

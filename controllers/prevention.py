@@ -16,10 +16,10 @@ import math
 import numpy as np
 
 import env as quadenv
+from controllers.pd import SEEN
 
 PREVENTION = {"margin": 0.5, "accel": 2.0, "delay": 0.7,   # m, m/s^2, s: tuned on the training pilots
               "ceiling": 3.5}   # m over the floor: the flow deck reads to 4 m, and flies blind above
-SEES = 2.9                                                  # m: a reading under this sees something
 
 
 def ray_directions(env):
@@ -49,7 +49,7 @@ def prevent(setpoint, ranges, directions, height):
     v[2] = min(v[2], 0.0 if height is None else stopping_speed(k["margin"] + k["ceiling"] - height))
     for _ in range(2):
         for d, u in zip(ranges, directions):
-            if d < SEES:
+            if d < SEEN:
                 excess = v @ u - stopping_speed(d)
                 if excess > 0:
                     v -= excess * u

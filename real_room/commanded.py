@@ -24,6 +24,7 @@ import numpy as np
 import env as quadenv
 from controllers import pd, prevention
 from real_room import sensors
+from real_room.residual import Wrapper
 
 SETPOINT_REACH = np.array([2.5, 2.5, 1.0])   # m/s: how far the agent may move the setpoint
 WEIGHTS = {"alive": 1.0,           # + per decision flown: a crash costs the future
@@ -123,7 +124,7 @@ def commanded_problem(env):
     return pd.hold_problem(env.action_kind, env.obs_extras)
 
 
-class CommandedEnv:
+class CommandedEnv(Wrapper):
     """env (a QuadEnv that commanded_problem accepts) flown by TrackPD at the command the
     observation holds (with a residual, filtered), moved by the agent's action (3,).
     set_command(c) sets the command, which holds until changed; reset(options={"command": c})
@@ -141,17 +142,6 @@ class CommandedEnv:
         self.prevent = filtered(self) if residual else None      # the rule-based filter, as an action
         self.act_dim = 3
         self.action_space = quadenv.Box(-np.ones(3), np.ones(3))
-
-    def __getattr__(self, name):    # what is not the pilot's is the environment's
-        return getattr(self.__dict__["env"], name)
-
-    @property
-    def np_random(self):
-        return self.env.np_random
-
-    @np_random.setter
-    def np_random(self, rng):
-        self.env.np_random = rng
 
     @property
     def command(self):
@@ -187,7 +177,8 @@ class CommandedEnv:
         if self.prevent is None:
             return command + SETPOINT_REACH * a
         moving = float(np.any(command != 0.0))               # a stick let go is the hold's, uncorrected
-        return command + SETPOINT_REACH * self.prevent(self.obs) + moving * self.residual * a
+        filtered_setpoint = command + SETPOINT_REACH * self.prevent(self.obs)   # prevent(command), as the
+        return filtered_setpoint + moving * self.residual * a                # filter's baseline flies it
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)

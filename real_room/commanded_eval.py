@@ -187,12 +187,18 @@ def explain(agent, seed=SEEDS + 100):
     return "\n".join(lines)
 
 
-def cell_text(cell):
+def cell_text(cell, row):
+    """'20/20, closest 0.45 m': the numbers the row asks for (hover: drift and speed; 30 deg: the
+    speed along the wall; sticks: RMSE and yaw rate), here and in RESULTS.md."""
     parts = [f"{cell['contact_free']}/{cell['flights']}"]
-    for key, fmt in (("closest_m", "closest {:.2f} m"), ("along_mps", "along {:.2f} m/s"),
-                     ("rmse_mps", "RMSE {:.2f} m/s")):
-        if key in cell:
-            parts.append(fmt.format(cell[key]))
+    if row == "hover":
+        parts.append(f"drift {cell['drift_m']:.2f} m, {cell['mean_speed']:.2f} m/s")
+    if "closest_m" in cell:
+        parts.append(f"closest {cell['closest_m']:.2f} m")
+    if row.startswith("30 deg"):
+        parts.append(f"along {cell['along_mps']:.2f} m/s")
+    if "rmse_mps" in cell:
+        parts.append(f"RMSE {cell['rmse_mps']:.2f} m/s, yaw {cell['yaw_rate_dps']:.1f} deg/s")
     return ", ".join(parts)
 
 
@@ -227,7 +233,7 @@ def main(argv=None):
         width = max(map(len, ROWS)) + 2
         print(f"{'row':<{width}}" + "".join(f"{n:>44}" for n in args.names))
         for row, cell in cells.items():
-            print(f"{row:<{width}}" + "".join(f"{cell_text(cell[n]):>44}" for n in args.names))
+            print(f"{row:<{width}}" + "".join(f"{cell_text(cell[n], row):>44}" for n in args.names))
         if args.json:
             runs.write_json(args.json, cells)
         return 0

@@ -16,7 +16,23 @@ import env as quadenv
 from controllers import pd
 
 
-class ResidualEnv:
+class Wrapper:
+    """A QuadEnv flown through something of ours: what the wrapper does not define is its .env's,
+    and the random generator is the env's (a caller may set it)."""
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["env"], name)
+
+    @property
+    def np_random(self):
+        return self.env.np_random
+
+    @np_random.setter
+    def np_random(self, rng):
+        self.env.np_random = rng
+
+
+class ResidualEnv(Wrapper):
     """env (a QuadEnv that pd.hold_problem accepts) flown by HoldPD, the agent's action a
     correction of up to `scale` on each rotor's u. Everything but the action, its space, reset,
     step and the saved state is env's."""
@@ -30,17 +46,6 @@ class ResidualEnv:
         self.env, self.scale = env, float(scale)
         self.pd, self.obs = pd.hold_pd(env), None
         self.action_space = quadenv.Box(-np.ones(env.act_dim), np.ones(env.act_dim))
-
-    def __getattr__(self, name):    # what is not the residual's is the environment's
-        return getattr(self.__dict__["env"], name)
-
-    @property
-    def np_random(self):            # one generator, the environment's: a caller may set it
-        return self.env.np_random
-
-    @np_random.setter
-    def np_random(self, rng):
-        self.env.np_random = rng
 
     def command(self, a):
         """u (4,): HoldPD's command around hover plus scale * a, within [-1, 1]. A decision of the

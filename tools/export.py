@@ -198,7 +198,7 @@ def track_params(e):
              ("COMMAND_RESIDUAL", e.residual, "m/s, if > 0: prevent(command) + COMMAND_RESIDUAL a"),
              ("TRACK_GAIN", pd.TRACK_GAIN, "1/s: TrackPD's velocity loop"), ("MOVING", pd.MOVING, "m/s"),
              ("FUSE_KEEP", math.exp(-e.dt / pd.FUSE_TIME), f"fused velocity: exp(-DT / {pd.FUSE_TIME:g} s)"),
-             ("SEEN", pd.SEEN, "m: a ray reading less sees (TrackPD)"), ("SEES", prevention.SEES, "(prevent)")]
+             ("SEEN", pd.SEEN, "m: a ray reading less sees something")]
             + [(f"PREVENT_{k.upper()}", v, "prevention.PREVENTION") for k, v in prevention.PREVENTION.items()]
             + [("RAY_DIRECTIONS", prevention.ray_directions(e), "each ray's pointing (x, y, z), body frame")])
 

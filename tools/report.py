@@ -20,7 +20,7 @@ import numpy as np
 
 import evaluate
 import figures
-from real_room import stress
+from real_room import commanded_eval, stress
 
 BASELINES = ("random", "pd")       # evaluate.py's controllers that need no training
 RESULT_ROWS = ("paper", "improved", "robust")     # the results table, after the baselines
@@ -413,23 +413,11 @@ def rerun_minutes(results, name):
     return sum(s["wall_minutes"] for s in result["seeds"])
 
 
-COMMANDED_CELLS = {"closest_m": "closest {:.2f} m", "along_mps": "along {:.2f} m/s", "rmse_mps": "RMSE {:.2f} m/s"}
-
-
-def commanded_cell(cell, row):
-    """'20/20, closest 0.45 m' (the row's own numbers; hover: drift and speed; sticks: RMSE and yaw rate)."""
-    parts = [f"{cell['contact_free']}/{cell['flights']}"]
-    if row == "hover":
-        parts.append(f"drift {cell['drift_m']:.2f} m, {cell['mean_speed']:.2f} m/s")
-    parts += [fmt.format(cell[k]) for k, fmt in COMMANDED_CELLS.items() if k in cell and not (k == "along_mps" and "30 deg" not in row)]
-    return ", ".join(parts + ([f"yaw {cell['yaw_rate_dps']:.1f} deg/s"] if "rmse_mps" in cell else []))
-
-
 def commanded_table(results):
     """The commanded test (python -m real_room.commanded_eval): a row per flight, a column per controller."""
     cells = need(results, "commanded-flights")[0]
     names = list(cells["hover"])
-    return markdown(["row", *names], [[row, *[commanded_cell(cells[row][n], row) for n in names]] for row in cells])
+    return markdown(["row", *names], [[row, *[commanded_eval.cell_text(cells[row][n], row) for n in names]] for row in cells])
 
 
 def commanded_seeds(results):

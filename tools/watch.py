@@ -24,6 +24,7 @@ import mujoco
 import env as quadenv
 import evaluate
 import figures
+from controllers import pd
 from real_room import sensors
 from real_room import world as quadworld
 
@@ -109,7 +110,7 @@ def draw_rays(scene, env, ranges):
         start, way = env.data.site_xpos[site], env.data.site_xmat[site].reshape(3, 3)[:, 2]
         if scene.ngeom >= scene.maxgeom:
             return
-        color = [0.9, 0.1, 0.1, 1] if d < 1.0 else [0.1, 0.8, 0.2, 1] if d < 2.9 else [0.6, 0.6, 0.6, 0.4]
+        color = [0.9, 0.1, 0.1, 1] if d < 1.0 else [0.1, 0.8, 0.2, 1] if d < pd.SEEN else [0.6, 0.6, 0.6, 0.4]
         geom = scene.geoms[scene.ngeom]
         mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.zeros(9),
                             np.array(color, np.float32))

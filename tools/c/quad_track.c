@@ -66,7 +66,7 @@ static void prevent(const float obs[QUAD_POLICY_OBS_DIM], float v[3])
             const float *u = RAYS + 3 * k;
             float excess = v[0] * u[0] + v[1] * u[1] + v[2] * u[2] - stopping_speed(ranges[k]);
 
-            if (ranges[k] < QUAD_SEES && excess > 0.0f)   /* a ray at its cut-off sees nothing */
+            if (ranges[k] < QUAD_SEEN && excess > 0.0f)   /* a ray at its cut-off sees nothing */
                 for (int j = 0; j < 3; j++)
                     v[j] -= excess * u[j];
         }
