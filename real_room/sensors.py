@@ -2,8 +2,9 @@
 velocity over the floor it gives, the way and the climb it says the drone has made since its
 start, and each rangefinder's smoothed rate (obs_extras "flow", "flow_velocity",
 "flow_position", "flow_climb", "range_rate"; the robust preset has them all); and the pilot's
-command, (forward, left, up) m/s in the heading frame (obs_extras "command", real_room/commanded.py). The flow velocity
-leaves out the gyro's bias, estimated as the attitude estimate sees it (body_rate).
+command, (forward, left, up) m/s in the heading frame (obs_extras "command",
+real_room/commanded.py). The flow velocity leaves out the gyro's bias, estimated as the
+attitude estimate sees it (body_rate).
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
 observation and when it saves or restores an episode, and nowhere else; env.py never imports
