@@ -1053,26 +1053,30 @@ def test_wall_scenario_start_is_what_it_says():
 # =================================================================================
 # Runs that lose nothing: signals, kills, resume, damaged folders, bad input
 # =================================================================================
-def start_cli(script, *args):
-    return subprocess.Popen([sys.executable, os.path.join(HERE, script), *args], cwd=HERE,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def interrupt_at_step(monkeypatch, step):
+    """A real SIGINT to this process as soon as the run has taken the given decision."""
+    after_step = runs.Run.after_step
+
+    def step_then_signal(self, *a):
+        after_step(self, *a)
+        if self.total_steps == step:
+            os.kill(os.getpid(), signal.SIGINT)
+    monkeypatch.setattr(runs.Run, "after_step", step_then_signal)
 
 
-def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_path):
+def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
     args = ["--episodes", "10", "--seed", "5", "--checkpoint-every", "3"] + TINY
     cut, ref = str(tmp_path / "cut"), str(tmp_path / "ref")
-    p = start_cli("train.py", *args, "--out", cut)
-    while not (os.path.exists(os.path.join(cut, "log.csv")) and read_log(cut)):
-        assert p.poll() is None, p.communicate()
-        time.sleep(0.002)
-    time.sleep(np.random.default_rng().uniform(0.0, 0.05))  # a random moment inside the run
-    p.send_signal(signal.SIGINT)
-    stdout, stderr = p.communicate(timeout=60)
-    assert p.returncode == 130, (p.returncode, stderr)     # the signal landed mid-run
-    assert f"--resume {cut}" in stdout and "Traceback" not in stderr
-    assert len(read_log(cut)) < 10
+    assert train.main(args + ["--out", ref]) == 0                # the reference, never stopped
+    ends = [int(r["steps"]) for r in read_log(ref)]              # the decisions that end an episode
+    step = int(np.random.default_rng().integers(ends[0] + 1, ends[-2]))   # a random moment ...
+    step += step in ends                                         # ... inside an episode
+    with monkeypatch.context() as m:
+        interrupt_at_step(m, step)
+        assert train.main(args + ["--out", cut]) == 130          # the signal landed mid-run
+    assert f"continue with: python train.py --resume {cut}" in capsys.readouterr().out
+    assert len(read_log(cut)) == sum(e < step for e in ends)     # the episode in flight is not logged
     assert train.main(["--resume", cut]) == 0
-    assert train.main(args + ["--out", ref]) == 0           # the reference, never stopped
     assert without_wall(read_log(cut)) == without_wall(read_log(ref))
 
 
