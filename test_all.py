@@ -8,9 +8,11 @@ finite differences, and same seed -> same numbers.
 """
 import runs  # noqa: I001  (first: the same float kernels as the programs the tests start)
 
+import ast
 import copy
 import csv
 import ctypes
+import functools
 import glob
 import importlib
 import json
@@ -88,6 +90,70 @@ def no_training_plot(request, monkeypatch):
 @pytest.fixture
 def real_plot():
     """Marks a test that checks training.png."""
+
+
+# Children: what a test needs of other processes (a Python of its own, as the OpenGL back end is
+# chosen when mujoco is imported; a C compiler) starts before the first test, so that it runs on
+# the second core while this one goes through the rest. A test names what it starts in
+# @pytest.mark.child.with_args(start), a module fixture in EARLY; start(folder) returns what the
+# test reads (Popens among it), and finished() or compiled() waits for a child.
+STARTED = []    # every child started, so that none outlives the session
+
+
+@pytest.fixture(scope="session", autouse=True)
+def children(request, tmp_path_factory):
+    """{test or fixture name: (its folder, what its start returned, or the error it raised)}."""
+    wanted = {}
+    for item in request.session.items:
+        wanted.update({item.name: mark.args[0] for mark in item.iter_markers("child")})
+        wanted.update({name: EARLY[name] for name in item.fixturenames if name in EARLY})
+    started = {}
+    for name, start in wanted.items():
+        folder = tmp_path_factory.mktemp(name.removeprefix("test_")[:40])
+        try:
+            started[name] = folder, start(folder)
+        except Exception as error:          # the test that reads it fails, not the session
+            started[name] = folder, error
+    yield started
+    for p in STARTED:
+        if p.poll() is None:                # a test that failed early, or was skipped, leaves it running
+            p.kill()
+            p.communicate()
+
+
+def started_for(children, name):
+    """(folder, what name's start returned); its error, raised, if it failed."""
+    folder, started = children[name]
+    if isinstance(started, Exception):
+        raise started
+    return folder, started
+
+
+@pytest.fixture
+def child(request, children):
+    """(folder, what this test's @pytest.mark.child started)."""
+    return started_for(children, request.node.name)
+
+
+def start_child(argv, env=None):
+    """argv started, its output kept; at a lower priority (nice 10), so that this process, which
+    runs the tests, keeps a core of its own while the children share the other."""
+    STARTED.append(subprocess.Popen(argv, cwd=HERE, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, preexec_fn=functools.partial(os.nice, 10)))
+    return STARTED[-1]
+
+
+def finished(p, timeout=120):
+    """A started child's CompletedProcess (returncode, stdout, stderr), once it has ended."""
+    stdout, stderr = p.communicate(timeout=timeout)
+    return subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+
+
+def headless(**changes):
+    """os.environ with no display and no OpenGL choice, then changes."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    return dict(env, **changes)
 
 
 def eq10_by_hand(roll, pitch, ranges, collided):
@@ -183,15 +249,19 @@ def test_diverging_physics_ends_the_episode_without_nan(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("init, xy_std, vel_std", [("train", 2.0, 1.0), ("test", 0.5, 0.5)])
 def test_initial_state_tables_II_and_III(init, xy_std, vel_std):
+    table = quadenv.INIT_TRAIN if init == "train" else quadenv.INIT_TEST
     e = QuadEnv()
-    e.reset(seed=123)
-    pos, vel, angvel, yaw = [], [], [], []
-    for _ in range(5000):
-        _, info = e.reset(options={"init": init})
-        pos.append(info["pos"]); vel.append(info["vel"]); angvel.append(info["angvel"])
-        yaw.append(info["yaw"])
-        assert abs(info["roll"]) < 1e-9 and abs(info["pitch"]) < 1e-9   # level
-    pos, vel, angvel = np.array(pos), np.array(vel), np.array(angvel)
+    for seed in range(20):          # reset starts where the sampler says, level
+        _, info = e.reset(seed=seed, options={"init": init})
+        drawn = quadenv.sample_initial_state(np.random.default_rng(seed), table)
+        for k in ("pos", "vel", "angvel"):
+            assert np.allclose(info[k], drawn[k], rtol=0, atol=1e-12), k
+        assert info["yaw"] == pytest.approx(2 * math.atan2(drawn["quat"][3], drawn["quat"][0]), abs=1e-12)
+        assert abs(info["roll"]) < 1e-9 and abs(info["pitch"]) < 1e-9
+    rng = np.random.default_rng(123)
+    states = [quadenv.sample_initial_state(rng, table) for _ in range(5000)]
+    pos, vel, angvel = (np.array([s[k] for s in states]) for k in ("pos", "vel", "angvel"))
+    yaw = np.array([2 * math.atan2(s["quat"][3], s["quat"][0]) for s in states])   # a level quat's heading
     n = len(pos)
     for col, std in ((pos[:, 0], xy_std), (pos[:, 1], xy_std)):
         assert abs(col.mean()) < 4 * std / math.sqrt(n)
@@ -1503,15 +1573,22 @@ print("ok")
 """
 
 
-def test_gymnasium_render_modes_pass_check_env():
+def render_child(gl):
+    """RENDER_SCRIPT in a headless Python with the OpenGL back end gl."""
+    return start_child([sys.executable, "-c", RENDER_SCRIPT], headless(MUJOCO_GL=gl, OMP_NUM_THREADS="1"))
+
+
+def egl_render(folder):
+    """RENDER_SCRIPT with EGL, where gymnasium is installed."""
+    return [render_child("egl")] if importlib.util.find_spec("gymnasium") else []
+
+
+@pytest.mark.child.with_args(egl_render)
+def test_gymnasium_render_modes_pass_check_env(child):
     pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
-    tried = []
-    for gl in ("egl", "osmesa"):    # the offscreen back ends; MUJOCO_GL is read at import
-        env_vars = {k: v for k, v in os.environ.items()
-                    if k not in ("PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY")}   # headless
-        env_vars.update(MUJOCO_GL=gl, OMP_NUM_THREADS="1")
-        p = subprocess.run([sys.executable, "-c", RENDER_SCRIPT], cwd=HERE, env=env_vars,
-                           capture_output=True, text=True, timeout=120)
+    tried, (_, (first,)) = [], child
+    for gl, p in (("egl", first), ("osmesa", None)):   # the offscreen back ends, osmesa if egl fails
+        p = finished(p or render_child(gl))
         if p.returncode != 3:
             assert p.returncode == 0 and p.stdout.strip() == "ok", p.stdout + p.stderr
             return
@@ -1643,26 +1720,36 @@ def test_viewer_or_show_without_display_says_so_and_exits_2(capsys, monkeypatch)
         assert len(err) == 1 and flag in err[0] and "display" in err[0]
 
 
-def test_gif_without_opengl_says_so_in_one_line(tmp_path):
-    env_vars = {k: v for k, v in os.environ.items()
-                if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
-    env_vars["MUJOCO_GL"] = "glfw"          # needs a display, and there is none
-    p = run_cli("tools.watch", "--controller", "pd", "--gif", str(tmp_path / "f.gif"),
-                env=env_vars, timeout=60)
+def gif_without_display(folder):
+    """tools.watch --gif with MUJOCO_GL=glfw, which needs a display, and there is none."""
+    return [start_child(program("tools.watch") + ["--controller", "pd", "--gif", str(folder / "f.gif")],
+                        headless(MUJOCO_GL="glfw"))]
+
+
+@pytest.mark.child.with_args(gif_without_display)
+def test_gif_without_opengl_says_so_in_one_line(child):
+    p = finished(child[1][0])
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert p.stderr.strip().count("\n") == 0 and "OpenGL" in p.stderr
     assert p.stdout == ""                   # found before the flight, not after it
 
 
-def test_a_gl_backend_mujoco_cannot_load_is_one_line_before_any_work(tmp_path):
-    env_vars = dict(os.environ, MUJOCO_GL="no-such-backend")   # mujoco's import fails on it
-    for name, flags in (("tools.watch", ["--gif", "x.gif"]),
-                        ("train.py", ["--episodes", "1", "--out", str(tmp_path / "run")])):
-        p = run_cli(name, *flags, env=env_vars, timeout=60)
+def no_such_gl(folder):
+    """tools.watch --gif and train.py with a MUJOCO_GL that mujoco's import fails on."""
+    env_vars = dict(os.environ, MUJOCO_GL="no-such-backend")
+    return [start_child(program("tools.watch") + ["--gif", "x.gif"], env_vars),
+            start_child(program("train.py") + ["--episodes", "1", "--out", str(folder / "run")], env_vars)]
+
+
+@pytest.mark.child.with_args(no_such_gl)
+def test_a_gl_backend_mujoco_cannot_load_is_one_line_before_any_work(child):
+    folder, started = child
+    for name, p in zip(("tools.watch", "train.py"), started):
+        p = finished(p)
         assert p.returncode == 2 and p.stdout == "" and "Traceback" not in p.stderr
         line = p.stderr.strip()
         assert line.count("\n") == 0 and "MUJOCO_GL=no-such-backend" in line and name in line
-    assert not (tmp_path / "run").exists()                       # before any work
+    assert not (folder / "run").exists()                       # before any work
 
 
 # =================================================================================
@@ -2139,11 +2226,17 @@ def project_modules():
     return {f[:-3].replace(os.sep, ".").removesuffix(".__init__"): f for f in files}
 
 
+@functools.cache
+def import_nodes(path):
+    """Every import statement of a file, anywhere in it (inside functions too), parsed once."""
+    tree = ast.parse(open(os.path.join(HERE, path)).read())
+    return [node for node in ast.walk(tree) if isinstance(node, (ast.Import, ast.ImportFrom))]
+
+
 def third_party_imports(path):
     """The top names of every module a file imports, anywhere in it (gymnasium, torch, ...)."""
-    import ast
     names = set()
-    for node in ast.walk(ast.parse(open(os.path.join(HERE, path)).read())):
+    for node in import_nodes(path):
         if isinstance(node, ast.Import):
             names |= {a.name.split(".")[0] for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
@@ -2153,10 +2246,9 @@ def third_party_imports(path):
 
 def project_imports(path, modules=None):
     """The project's own modules that a file imports, anywhere in it (inside functions too)."""
-    import ast
     modules = modules or project_modules()
     names = set()
-    for node in ast.walk(ast.parse(open(os.path.join(HERE, path)).read())):
+    for node in import_nodes(path):
         if isinstance(node, ast.Import):
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):   # from real_room import world: real_room.world
@@ -2192,40 +2284,54 @@ def test_the_top_level_is_the_paper_and_imports_run_one_way():
 C_FLAGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-shared", "-fPIC"]   # warnings fail
 
 
-def compile_or_fail(*jobs):
-    """cc C_FLAGS sources -> library for each (sources, library) of jobs, all at once (one per
-    core): the libraries' paths. A compile error fails the test with the compiler's message."""
-    started = [(sources, subprocess.Popen(["cc", *C_FLAGS, "-o", str(library), *sources, "-lm"],
-                                          stderr=subprocess.PIPE, text=True)) for sources, library in jobs]
-    for sources, p in started:
-        refused = p.communicate()[1]
-        if p.returncode != 0:
-            pytest.fail(f"cc refused {' '.join(sources)}:\n{refused}", pytrace=False)
-    return [str(library) for _, library in jobs]
+def start_compile(sources, library):
+    """cc C_FLAGS sources -o library, started: the job (Popen, sources, library) compiled() waits for."""
+    return start_child(["cc", *C_FLAGS, "-o", str(library), *sources, "-lm"]), sources, str(library)
+
+
+def compiled(job):
+    """The library of a started compile; a compile error fails the test with the compiler's message."""
+    p, sources, library = job
+    done = finished(p)
+    if done.returncode != 0:
+        pytest.fail(f"cc refused {' '.join(sources)}:\n{done.stderr}", pytrace=False)
+    return library
+
+
+def skip_without_cc(started):
+    if started is None:
+        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
 
 
 def c_sources(files):
     return [f for f in files if f.endswith(".c")]
 
 
-@pytest.fixture(scope="module")
-def c_exports(tmp_path_factory):
-    """Both shipped policies exported and compiled once: {name: (agent, env, {"float" | "int8":
-    (folder, library)})}."""
+def start_c_exports(folder):
+    """Both shipped policies exported, float and int8, their compiles started: {name: (agent, env,
+    {"float" | "int8": (folder, job)})}; None without a C compiler."""
     if shutil.which("cc") is None:
-        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+        return None
     from tools import export
-    exports, jobs = {}, []
+    exports = {}
     for name, path in export.SHIPPED.items():
         agent, e = export.load_agent(path)
         exports[name] = agent, e, {}
         for kind in ("float", "int8"):
-            out = tmp_path_factory.mktemp(f"{name}-{kind}")
+            out = folder / f"{name}-{kind}"
             files = export.write_export(agent, e, path, str(out), int8=kind == "int8")
-            exports[name][2][kind] = out, str(out / "libquad.so")
-            jobs.append((c_sources(files), out / "libquad.so"))
-    compile_or_fail(*jobs)
+            exports[name][2][kind] = out, start_compile(c_sources(files), out / "libquad.so")
     return exports
+
+
+@pytest.fixture(scope="module")
+def c_exports(children):
+    """Both shipped policies exported and compiled once: {name: (agent, env, {"float" | "int8":
+    (folder, library)})}."""
+    exports = started_for(children, "c_exports")[1]
+    skip_without_cc(exports)
+    return {name: (agent, e, {kind: (out, compiled(job)) for kind, (out, job) in built.items()})
+            for name, (agent, e, built) in exports.items()}
 
 
 def fly_table_iii(e, controller, i, rotors=None):
@@ -2386,26 +2492,37 @@ def test_quad_policy_int8_is_its_dequantised_actor_and_flies(c_exports, c_flight
         assert gap.max() > 0       # 8 bits are not float32: the gap itself is measured in results/export.json
 
 
-def test_quad_policy_in_c_equals_ddpg_act_for_each_output_kind_of_the_actor(tmp_path):
+def output_kind_exports(folder):
+    """An actor of each output kind on the paper's 29 inputs, exported, its compile started:
+    {kind: (agent, its C sources, job)}; None without a C compiler."""
     if shutil.which("cc") is None:
-        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+        return None
     from tools import export
-    e = QuadEnv()                                        # the paper's 29 inputs, rotors in [0, 1]
-    obs = np.array([e.reset(seed=i, options={"init": "test"})[0] for i in range(50)])   # (50, 29)
-    rng, agents, jobs = np.random.default_rng(0), {}, []
+    e, exports = QuadEnv(), {}                           # the paper's 29 inputs, rotors in [0, 1]
     for out in ("clip", "sigmoid", "tanh"):
         agent = DDPG(29, 4, seed=1, buffer_size=10, actor_out=out, obs_scale=e.obs_scale())
         agent.actor.params["W3"] *= 1000                 # outputs across the box and past it
         agent.actor.params["b3"][...] = 0.5
         agent.env_kwargs = e.kwargs()
-        path = str(tmp_path / f"{out}.npz")
+        path = str(folder / f"{out}.npz")
         agent.save(path)
-        agents[out], e = export.load_agent(path)
-        sources = c_sources(export.write_export(agents[out], e, path, str(tmp_path / out)))
+        agent, exported_env = export.load_agent(path)
+        sources = c_sources(export.write_export(agent, exported_env, path, str(folder / out)))
+        exports[out] = agent, sources, start_compile(sources, folder / f"{out}.so")
+    return exports
+
+
+@pytest.mark.child.with_args(output_kind_exports)
+def test_quad_policy_in_c_equals_ddpg_act_for_each_output_kind_of_the_actor(child):
+    exports = child[1]
+    skip_without_cc(exports)
+    from tools import export
+    e = QuadEnv()
+    obs = np.array([e.reset(seed=i, options={"init": "test"})[0] for i in range(50)])   # (50, 29)
+    rng = np.random.default_rng(0)
+    for out, (agent, sources, job) in exports.items():
         assert [os.path.basename(f) for f in sources] == ["quad_policy.c"]   # no memory
-        jobs.append((sources, tmp_path / f"{out}.so"))
-    for (out, agent), library in zip(agents.items(), compile_or_fail(*jobs)):
-        c = export.c_policy(library, 29, 4)
+        c = export.c_policy(compiled(job), 29, 4)
         s = obs + rng.normal(0.0, 0.1, obs.shape)         # (50, 29)
         acted = np.array([agent.act(o) for o in s])
         assert np.abs(np.array([c(o) for o in s]) - acted).max() < 1e-5, out
@@ -2426,26 +2543,37 @@ def test_quad_policy_memory_in_c_builds_the_observation_as_env_py_does_over_real
             assert gap.max() < 1e-5, f"{name}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
 
 
-def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seeing(tmp_path):
+EVERY_BLOCK = ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb"]
+
+
+def every_block_export(folder):
+    """An actor reading every memory block, exported, and two that read some blocks alone, their
+    compiles started: (agent, env, [jobs], the first the whole one's); None without a C compiler."""
     if shutil.which("cc") is None:
-        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+        return None
     from tools import export
-    every = ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb"]
-    e = evaluate.make_env(reward="improved", action="hover", action_repeat=2, obs_extras=every)
+    e = evaluate.make_env(reward="improved", action="hover", action_repeat=2, obs_extras=EVERY_BLOCK)
     agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0, obs_scale=e.obs_scale())
     agent.env_kwargs = e.kwargs()
-    agent.save(str(tmp_path / "every.npz"))
-    agent, e = export.load_agent(str(tmp_path / "every.npz"))
-    jobs = [(c_sources(export.write_export(agent, e, str(tmp_path / "every.npz"), str(tmp_path / "c"))),
-             tmp_path / "lib.so")]
+    agent.save(str(folder / "every.npz"))
+    agent, e = export.load_agent(str(folder / "every.npz"))
+    jobs = [start_compile(c_sources(export.write_export(agent, e, str(folder / "every.npz"), str(folder / "c"))),
+                          folder / "lib.so")]
     for extras in (["flow", "flow_climb"], ["range_delta"]):          # what each block reads, alone
         alone = evaluate.make_env(reward="improved", action="hover", obs_extras=extras)
-        agent = DDPG(alone.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0)
-        agent.env_kwargs = alone.kwargs()
-        agent.save(str(tmp_path / "alone.npz"))
-        files = export.write_export(agent, alone, str(tmp_path / "alone.npz"), str(tmp_path / extras[-1]))
-        jobs.append((c_sources(files), tmp_path / f"{extras[-1]}.so"))     # each compiles on its own
-    reset, observe = c_memory(compile_or_fail(*jobs)[0], e)
+        alone_agent = DDPG(alone.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0)
+        alone_agent.env_kwargs = alone.kwargs()
+        alone_agent.save(str(folder / "alone.npz"))
+        files = export.write_export(alone_agent, alone, str(folder / "alone.npz"), str(folder / extras[-1]))
+        jobs.append(start_compile(c_sources(files), folder / f"{extras[-1]}.so"))   # each compiles on its own
+    return agent, e, jobs
+
+
+@pytest.mark.child.with_args(every_block_export)
+def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seeing(child):
+    skip_without_cc(child[1])
+    agent, e, jobs = child[1]
+    reset, observe = c_memory([compiled(job) for job in jobs][0], e)
     rng, blind = np.random.default_rng(0), 0
     for seed, start in ((0, {"init": "test"}), (1, {"init": "test"}), (2, {"pos": [1.0, -1.0, 4.4], **STILL})):
         obs, _ = e.reset(seed=seed, options=start)                # the last starts above the ranger's 4 m
@@ -2920,8 +3048,8 @@ def c_controller(library, name, struct):
 
 def residual_export(e, folder, c_files=("quad_hold.c", "quad_memory.c", "quad_policy.c")):
     """A residual (or commanded) policy of environment e (an untrained actor), saved, exported by
-    export.py's command line into folder/c and checked to need the C files c_files: the job
-    (sources, library) that compiles it."""
+    export.py's command line into folder/c and checked to need the C files c_files: its compile,
+    started (compiled() waits for it)."""
     from tools import export
     agent = DDPG(e.obs_dim, e.act_dim, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0,
                  obs_scale=e.obs_scale())
@@ -2930,7 +3058,7 @@ def residual_export(e, folder, c_files=("quad_hold.c", "quad_memory.c", "quad_po
     assert export.main([str(folder / "res.npz"), "--out", str(folder / "c")]) == 0
     sources = sorted(str(p) for p in (folder / "c").glob("*.c"))
     assert [os.path.basename(p) for p in sources] == list(c_files)
-    return sources, folder / "lib.so"
+    return start_compile(sources, folder / "lib.so")
 
 
 # a Table III start; one near the +x wall just under the flow deck's 4 m, rising out of its reach
@@ -2956,11 +3084,17 @@ def residual_flights(e, rng, decisions=200):
     return flights
 
 
-def test_quad_memory_in_c_builds_the_unbiased_flow_velocity_as_env_py_does_over_real_flights(tmp_path):
-    if shutil.which("cc") is None:
-        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
+def biased_residual_export(folder):
+    """A residual policy whose gyro reads a bias, exported, its compile started: (env, job)."""
     e = residual_env(0.5, world=quadworld.World({"noise": 3.0}))   # the gyro reads a bias
-    reset, observe = c_memory(*compile_or_fail(residual_export(e, tmp_path)), e)
+    return (e, residual_export(e, folder)) if shutil.which("cc") else None
+
+
+@pytest.mark.child.with_args(biased_residual_export)
+def test_quad_memory_in_c_builds_the_unbiased_flow_velocity_as_env_py_does_over_real_flights(child):
+    skip_without_cc(child[1])
+    e, job = child[1]
+    reset, observe = c_memory(compiled(job), e)
     for seen, _, rotors in residual_flights(e, np.random.default_rng(1)):
         reset()                                   # a residual policy's prev_action: the rotor commands sent
         built = [observe(seen[0], None)] + [observe(o, r) for o, r in zip(seen[1:], rotors)]
@@ -2970,11 +3104,17 @@ def test_quad_memory_in_c_builds_the_unbiased_flow_velocity_as_env_py_does_over_
     assert np.abs(e.sensors.bias).max() > 0.02        # a bias found, which flow_velocity leaves out
 
 
-def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_flights(tmp_path):
-    if shutil.which("cc") is None:
-        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    e = residual_env(0.5)                            # no world: no latency, no motor lag
-    library, = compile_or_fail(residual_export(e, tmp_path))
+def calm_residual_export(folder):
+    """A residual policy with no world (no latency, no motor lag), exported, its compile started: (env, job)."""
+    e = residual_env(0.5)
+    return (e, residual_export(e, folder)) if shutil.which("cc") else None
+
+
+@pytest.mark.child.with_args(calm_residual_export)
+def test_quad_hold_in_c_sends_the_rotors_what_residual_env_sends_over_real_flights(child):
+    skip_without_cc(child[1])
+    e, job = child[1]
+    library = compiled(job)
     (reset, command), (reset_chain, chain) = c_controller(library, "quad_hold", QuadHold), c_controller(library, "quad_hold", QuadHold)
     reset_memory, observe = c_memory(library, e)
     gaps, chained, blind, clipped, at = [], [], 0, 0, pd.flow_valid_at(e)
@@ -3027,22 +3167,33 @@ def commanded_flights(e, rng, decisions=150):
     return flights
 
 
-@pytest.fixture(scope="module")
-def c_commanded(tmp_path_factory):
-    """Two commanded policies (untrained actors), exported and compiled once and flown over
-    COMMANDED_STARTS: the preset's, correcting the filter's setpoint by up to 0.5 m/s, and one
-    without a residual (the agent alone moves the command) that reads prev_action and
-    range_delta too: {residual: (env, library, flights)}."""
+def start_c_commanded(folder):
+    """Two commanded policies (untrained actors) exported, their compiles started: the preset's,
+    correcting the filter's setpoint by up to 0.5 m/s, and one without a residual (the agent alone
+    moves the command) that reads prev_action and range_delta too: {residual: (env, job)}; None
+    without a C compiler."""
     if shutil.which("cc") is None:
-        pytest.skip("no C compiler (cc is not on PATH): the C export cannot be compiled here")
-    envs, preset = {}, train.COMMANDED["obs_extras"]
+        return None
+    exports, preset = {}, train.COMMANDED["obs_extras"]
     for residual, extras in ((0.5, preset), (0.0, "prev_action,range_delta," + preset)):
-        envs[residual] = commanded_env(residual=residual, obs_extras=extras)
-    libraries = compile_or_fail(*[residual_export(e, tmp_path_factory.mktemp(f"commanded-{residual}"),
-                                                  ("quad_hold.c", "quad_memory.c", "quad_policy.c", "quad_track.c"))
-                                  for residual, e in envs.items()])
-    return {residual: (e, library, commanded_flights(e, np.random.default_rng(4)))
-            for (residual, e), library in zip(envs.items(), libraries)}
+        e = commanded_env(residual=residual, obs_extras=extras)
+        (folder / str(residual)).mkdir()
+        exports[residual] = e, residual_export(e, folder / str(residual), ("quad_hold.c", "quad_memory.c",
+                                                                           "quad_policy.c", "quad_track.c"))
+    return exports
+
+
+@pytest.fixture(scope="module")
+def c_commanded(children):
+    """The two commanded policies of start_c_commanded, compiled and flown over COMMANDED_STARTS:
+    {residual: (env, library, flights)}."""
+    exports = started_for(children, "c_commanded")[1]
+    skip_without_cc(exports)
+    return {residual: (e, compiled(job), commanded_flights(e, np.random.default_rng(4)))
+            for residual, (e, job) in exports.items()}
+
+
+EARLY = {"c_exports": start_c_exports, "c_commanded": start_c_commanded}   # module fixtures' starts
 
 
 def test_quad_memory_in_c_puts_the_pilots_command_into_the_observation_as_env_py_does(c_commanded):
@@ -3417,20 +3568,26 @@ sys.exit(watch.main(["--gif", sys.argv[1], "--checkpoint", sys.argv[2]]))
 """
 
 
-def test_the_commanded_gif_draws_each_ray_red_under_a_metre(tmp_path):
+def gif_child(folder):
+    """GIF_SCRIPT on an untrained commanded policy saved in folder, with EGL."""
     e = commanded_env()
     agent = DDPG(e.obs_dim, e.act_dim, hidden=[8], buffer_size=10, actor_out="tanh", act_low=-1.0,
                  obs_scale=e.obs_scale())
     agent.env_kwargs = e.kwargs()
-    agent.save(str(tmp_path / "c.npz"))
-    env_vars = dict(os.environ, MUJOCO_GL="egl")
-    p = subprocess.run([sys.executable, "-c", GIF_SCRIPT, str(tmp_path / "p.gif"), str(tmp_path / "c.npz")],
-                       cwd=HERE, env=env_vars, capture_output=True, text=True, timeout=120)
+    agent.save(str(folder / "c.npz"))
+    return [start_child([sys.executable, "-c", GIF_SCRIPT, str(folder / "p.gif"), str(folder / "c.npz")],
+                        dict(os.environ, MUJOCO_GL="egl"))]
+
+
+@pytest.mark.child.with_args(gif_child)
+def test_the_commanded_gif_draws_each_ray_red_under_a_metre(child):
+    folder, (p,) = child
+    p = finished(p)
     if p.returncode == 2 and "OpenGL" in p.stderr:
         pytest.skip("no EGL here for offscreen rendering")
     assert p.returncode == 0, p.stderr
     from PIL import Image
-    gif = Image.open(tmp_path / "p.gif")
+    gif = Image.open(folder / "p.gif")
     frame = np.array(gif.convert("RGB")).astype(int)
     red = (frame[..., 0] > 180) & (frame[..., 1] < 60) & (frame[..., 2] < 60)     # the rays within 1 m
     assert gif.n_frames == 6 and red.sum() > 20 and "a pilot at the +x wall" in p.stdout   # 0 s to 0.2 s
