@@ -112,8 +112,8 @@ def children(request, tmp_path_factory):
         folder = tmp_path_factory.mktemp(name.removeprefix("test_")[:40])
         try:
             started[name] = folder, start(folder)
-        except Exception as error:          # the test that reads it fails, not the session
-            started[name] = folder, error
+        except (Exception, pytest.skip.Exception, pytest.fail.Exception) as error:
+            started[name] = folder, error   # raised in the test that reads it, not in every test
     yield started
     for p in STARTED:
         if p.poll() is None:                # a test that failed early, or was skipped, leaves it running
@@ -122,9 +122,9 @@ def children(request, tmp_path_factory):
 
 
 def started_for(children, name):
-    """(folder, what name's start returned); its error, raised, if it failed."""
+    """(folder, what name's start returned); its error (or skip), raised, if it raised one."""
     folder, started = children[name]
-    if isinstance(started, Exception):
+    if isinstance(started, BaseException):
         raise started
     return folder, started
 
