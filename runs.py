@@ -85,37 +85,22 @@ def _sizes(text):
         return False
 
 
+POSITIVE = ("episodes", "max_steps", "action_repeat", "actor_lr", "critic_lr", "buffer_size", "eval_starts",
+            "update_every", "checkpoint_every", "report_every")
+NOT_NEGATIVE = ("seed", "collision_penalty", "noise_std", "noise_switch", "warmup", "curriculum", "world_ramp",
+                "hold_weight", "eval_every", "max_minutes", "decisions")
 RULES = {   # setting: (test of value v given every setting a, what it must be)
-    "episodes": (lambda v, a: v > 0, "must be > 0"),
-    "seed": (lambda v, a: v >= 0, "must be >= 0"),
-    "max_steps": (lambda v, a: v > 0, "must be > 0"),
-    "action_repeat": (lambda v, a: v > 0, "must be > 0"),
-    "collision_penalty": (lambda v, a: v >= 0, "must be >= 0"),
-    "actor_lr": (lambda v, a: v > 0, "must be > 0"),
-    "critic_lr": (lambda v, a: v > 0, "must be > 0"),
+    **{name: (lambda v, a: v > 0, "must be > 0") for name in POSITIVE},
+    **{name: (lambda v, a: 0 <= v < math.inf, "must be >= 0") for name in NOT_NEGATIVE},   # and finite
     "gamma": (lambda v, a: 0 < v <= 1, "must be in (0, 1]"),
     "tau": (lambda v, a: 0 <= v < 1, "must be in [0, 1)"),
-    "noise_std": (lambda v, a: v >= 0, "must be >= 0"),
-    "noise_switch": (lambda v, a: v >= 0, "must be >= 0"),
-    "buffer_size": (lambda v, a: v > 0, "must be > 0"),
     "batch_size": (lambda v, a: 0 < v <= a.get("buffer_size", v), "must be in [1, --buffer-size]"),
     "hidden": (lambda v, a: _sizes(v), "expected positive sizes like 64,64"),
-    "warmup": (lambda v, a: v >= 0, "must be >= 0"),
-    "curriculum": (lambda v, a: v >= 0, "must be >= 0"),
-    "world_ramp": (lambda v, a: v >= 0, "must be >= 0"),
     "hover_authority": (lambda v, a: 0 < v <= 0.34, "must be in (0, 0.34]"),
     "residual": (lambda v, a: 0 <= v <= 2, "must be in [0, 2]"),
-    "hold_weight": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
-    "eval_every": (lambda v, a: v >= 0, "must be >= 0"),
-    "eval_starts": (lambda v, a: v > 0, "must be > 0"),
-    "update_every": (lambda v, a: v > 0, "must be > 0"),
     "confirm_wall_share": (lambda v, a: 0 < v <= 1, "must be in (0, 1]"),
     "stop_after": (lambda v, a: v >= 0 and (v == 0 or a.get("eval_every", 1) > 0),
                    "must be >= 0, and needs --eval-every"),
-    "max_minutes": (lambda v, a: v >= 0 and math.isfinite(v), "must be >= 0"),
-    "decisions": (lambda v, a: v >= 0, "must be >= 0"),
-    "checkpoint_every": (lambda v, a: v > 0, "must be > 0"),
-    "report_every": (lambda v, a: v > 0, "must be > 0"),
 }
 
 

@@ -2593,20 +2593,20 @@ def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seei
     assert blind > 0                                                # and some readings were blind
 
 
-def test_export_measure_measures_the_commanded_policy_once_it_is_shipped(tmp_path, monkeypatch):
+def test_export_measure_measures_every_shipped_policy_and_writes_them_whole(tmp_path, monkeypatch):
     if shutil.which("cc") is None:
         pytest.skip("no C compiler (cc is not on PATH): --measure refuses to start")
     from real_room import commanded_eval
     from tools import export
     monkeypatch.setattr(export, "measure_policy", lambda path, folder: {"checkpoint": path})   # no flights
-    shipped = tmp_path / "commanded.npz"
-    monkeypatch.setattr(commanded_eval, "SHIPPED", str(shipped))
-    for there in (False, True):
-        if there:
-            shipped.write_bytes(b"")
-        numbers = export.measure(str(tmp_path / "export.json"))
-        assert list(numbers["policies"]) == ["improved", "robust"] + ["commanded"] * there
-        assert json.load(open(tmp_path / "export.json")) == numbers
+    numbers = export.measure(str(tmp_path / "export.json"))
+    assert list(numbers["policies"]) == ["improved", "robust", "commanded"]
+    assert numbers["policies"]["commanded"]["checkpoint"] == commanded_eval.SHIPPED
+    assert json.load(open(tmp_path / "export.json")) == numbers
+    monkeypatch.setattr(commanded_eval, "SHIPPED", str(tmp_path / "gone.npz"))   # one missing: one line
+    with pytest.raises(runs.BadInput, match="gone.npz: no such file"):
+        export.measure(str(tmp_path / "again.json"))
+    assert not (tmp_path / "again.json").exists()
 
 
 def test_export_of_a_missing_checkpoint_or_to_an_unwritable_folder_is_one_line_and_status_2(tmp_path, capsys):

@@ -142,12 +142,12 @@ def commanded_test(controllers, flights=FLIGHTS, rows=tuple(ROWS)):
     """{row: {controller: cell}}; controllers: {name: (factory(seed) -> controller, env kwargs)},
     every one flying the same starts in each row's world."""
     cells = {}
-    for r, row in enumerate(rows):
-        world = ROWS[row][1]
+    for row in rows:
+        world, first = ROWS[row][1], SEEDS + 100 * list(ROWS).index(row)
         cells[row] = {}
         for name, (make, kwargs) in controllers.items():
             env = evaluate.make_env(**kwargs, world=quadworld.World(world) if world else None)
-            seeds = range(SEEDS + 100 * list(ROWS).index(row), SEEDS + 100 * list(ROWS).index(row) + flights)
+            seeds = range(first, first + flights)
             cells[row][name] = summarise([fly(env, make, row, seed) for seed in seeds])
     return cells
 

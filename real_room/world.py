@@ -230,14 +230,13 @@ class World:
         self.episode["pillars"] = pinned + place_pillars(env.np_random, radii[len(pinned):],
                                                          self.episode["room"], env.data.qpos[:2])
         self.apply(env)
-        env.half_width = self.episode["room"]
         env.data.act[:] = quadenv.HOVER_COMMAND   # lagged rotors start at hover (empty without a lag)
         self.pending = [[quadenv.HOVER_COMMAND] * env.act_dim] * self.episode["latency"]
 
     def apply(self, env):
         """Set this episode's draw into env's model and data: mass and inertia, thrust gains,
         motor time constant, wind (MuJoCo's fluid forces act on the velocity relative to it),
-        the walls and the pillars."""
+        the walls (env.half_width too) and the pillars."""
         w, nom, m, d = self.episode, self.nominal, env.model, env.data
         body = m.body("quad").id
         m.body_mass[body] = nom["mass"][body] * w["mass"]
@@ -247,7 +246,7 @@ class World:
         m.actuator_gear[:] = nom["gear"] * np.asarray(w["thrust"])[:, None]   # thrust and yaw torque
         m.actuator_dynprm[:, 0] = w["motor_lag"]
         m.opt.wind[:2] = w["wind"] + w["gust"]
-        half = w["room"] + 0.05                                   # the walls are 0.1 m thick
+        env.half_width, half = w["room"], w["room"] + 0.05         # the walls are 0.1 m thick
         for side, mocap in self.walls.items():
             axis, sign = {"px": (0, 1), "nx": (0, -1), "py": (1, 1), "ny": (1, -1)}[side]
             d.mocap_pos[mocap, axis] = sign * half
@@ -289,4 +288,3 @@ class World:
                         for k, v in state["episode"].items()}
         self.pending, self.home = state["pending"], state["home"]
         self.apply(env)
-        env.half_width = self.episode["room"]

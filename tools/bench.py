@@ -253,8 +253,7 @@ def main(argv=None):
     for what, t, ratio in r["rows"]:
         print(f"{what:<{width}}{t:>28}  {ratio}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(r, f, indent=2)
+        runs.write_json(args.json, r)
     return 0
 
 

@@ -361,11 +361,11 @@ def machine():
 
 
 def measure(out):
-    """Measure each shipped policy (the commanded one if it is there) and write the numbers as JSON to out."""
+    """Measure each shipped policy and write the numbers as JSON to out."""
     if shutil.which("cc") is None:
         runs.fail("--measure needs a C compiler, and cc is not on PATH")
-    shipped = dict(SHIPPED, commanded=commanded_eval.SHIPPED)   # measured once it is there
-    for path in SHIPPED.values():
+    shipped = dict(SHIPPED, commanded=commanded_eval.SHIPPED)
+    for path in shipped.values():
         if not os.path.isfile(path):
             runs.fail(f"{path}: no such file (--measure measures the shipped policies)")
     folder = os.path.dirname(os.path.abspath(out))
@@ -379,10 +379,8 @@ def measure(out):
         numbers = {"command": f"python -m tools.export --measure {out}", "machine": machine(),
                    "cortex_m4f_assumptions": MCU,
                    "policies": {name: measure_policy(path, os.path.join(work, name))
-                                for name, path in shipped.items() if os.path.isfile(path)}}
-    with open(out + ".tmp", "w") as f:
-        json.dump(numbers, f, indent=2)
-    os.replace(out + ".tmp", out)                  # the old file or the new, never half
+                                for name, path in shipped.items()}}
+    runs.write_json(out, numbers)                  # the old file or the new, never half
     return numbers
 
 

@@ -24,7 +24,7 @@ from real_room import commanded_eval, stress
 
 BASELINES = ("random", "pd")       # evaluate.py's controllers that need no training
 RESULT_ROWS = ("paper", "improved", "robust")     # the results table, after the baselines
-SHIPPED_SEED = {"improved": 0, "robust": 0, "commanded": 0}   # pretrained/NAME.npz is this seed's kept policy
+SHIPPED_SEED = {"improved": 0, "robust": 0}   # pretrained/NAME.npz is this seed's kept policy
 CURVES = {"paper": ("survived", "validation flights survived (of 10)"),   # learning_curves.png, a panel each
           "improved": ("survived", "validation flights survived (of 10)"),
           "robust": ("world_survived", "validation flights survived in its world (of 10)"),
@@ -325,15 +325,15 @@ def machine_time(results):
             f"experiments, {minutes / 60:.1f} hours of one core in all, each run on its own wall clock.")
 
 
-def bugs_table(results, letters=False):
-    """The silent bugs' rows; with letters, the walkthrough's answer key beside them."""
+def bugs_table(results):
+    """The silent bugs' rows, the walkthrough's answer key (its letter of each bug's curves) beside them."""
     rows = []
     for bug in BUGS:
         c = row_cells(results, f"bug-{bug}")
-        rows.append([f"`{bug}`", c["seeds"], c["survived"], c["tilt"], c["yaw"], c["wall"], c["minutes"], c["bar"]]
-                    + ([BUG_LETTERS[bug]] if letters else []))
+        rows.append([f"`{bug}`", c["seeds"], c["survived"], c["tilt"], c["yaw"], c["wall"], c["minutes"], c["bar"],
+                     BUG_LETTERS[bug]])
     return markdown(["bug", "seeds", "Table III survived", "tilt (deg)", "yaw rate (deg/s)", "wall contact-free",
-                     "run (min)", "passes the bar"] + (["curves"] if letters else []), rows)
+                     "run (min)", "passes the bar", "curves"], rows)
 
 
 def exercise_plan(results):
@@ -453,14 +453,13 @@ def blocks(results):
            "time to a policy": time_to_policy_table(need(results, "improved")[0]),
            "paper failure": paper_failure(results), "stress": stress_table(need(results, "stress")[0]),
            "real-room bar": real_room_bar_table(need(results, "robust")[0]), "real room": real_room_table(results),
-           "open questions": open_questions_table(results), "silent bugs": bugs_table(results),
-           "export": export_table(need(results, "export")[0]),
+           "open questions": open_questions_table(results), "export": export_table(need(results, "export")[0]),
            "bench": bench_in_short(results), "commanded": commanded_table(results),
            "commanded seeds": commanded_seeds(results),
            "machine time": machine_time(results), "headline": headline(results),
            "command times": command_times(results), "exercise plan": exercise_plan(results),
            "exercise: paper": results_table(results, ("random", "paper", "improved")),
-           "exercise: silent bugs": bugs_table(results, letters=True),
+           "exercise: silent bugs": bugs_table(results),
            "exercise: open questions": open_questions_table(results), "ppo budget": ppo_budget(results),
            "real room in short": real_room_in_short(results)}
     for name in CHANGES:
