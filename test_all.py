@@ -136,10 +136,10 @@ def child(request, children):
 
 
 def start_child(argv, env=None):
-    """argv started, its output kept; at a lower priority (nice 10), so that this process, which
+    """argv started, its output kept; at the lowest priority (nice 19), so that this process, which
     runs the tests, keeps a core of its own while the children share the other."""
     STARTED.append(subprocess.Popen(argv, cwd=HERE, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True, preexec_fn=functools.partial(os.nice, 10)))
+                                    text=True, preexec_fn=functools.partial(os.nice, 19)))
     return STARTED[-1]
 
 
