@@ -136,10 +136,12 @@ def child(request, children):
 
 
 def start_child(argv, env=None):
-    """argv started, its output kept; at the lowest priority (nice 19), so that this process, which
-    runs the tests, keeps a core of its own while the children share the other."""
-    STARTED.append(subprocess.Popen(argv, cwd=HERE, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True, preexec_fn=functools.partial(os.nice, 19)))
+    """argv started, its output kept, at the lowest priority (nice 19), so that this process, which
+    runs the tests, keeps a core of its own while the children share the other. nice is a command
+    here, not os.nice in a preexec_fn: that would make Python fork this large process, ten times slower."""
+    nice = ["nice", "-n", "19"] if shutil.which("nice") else []
+    STARTED.append(subprocess.Popen(nice + argv, cwd=HERE, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True))
     return STARTED[-1]
 
 
