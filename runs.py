@@ -217,7 +217,7 @@ class Run:
         self.program = "train.py"              # what the lines it prints tell a person to run
 
     @classmethod
-    def restore(cls, out, cfg, agent, env, meta, stop):
+    def restore(cls, out, cfg, env, meta, stop):
         """The run a checkpoint left off; env is put back where it was, episode in flight too."""
         rngs = {k: np.random.default_rng() for k in meta["rngs"]}
         for k, state in meta["rngs"].items():

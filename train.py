@@ -340,7 +340,7 @@ def setup(args, given, stop, folder):
         env = make_env(cfg, yardstick=False)
         if agent.obs_dim != env.obs_dim or agent.env_kwargs != env.kwargs():
             runs.fail(f"{out}: checkpoint is for another environment ({agent.env_kwargs})")
-        run = runs.Run.restore(out, cfg, agent, env, meta, stop)
+        run = runs.Run.restore(out, cfg, env, meta, stop)
         runs.write_config(out, cfg)     # the checkpoint's settings, with the new run control
         return cfg, agent, env, run, (f"resuming {out} at episode {run.episode}, step "
                                       f"{run.total_steps:,} (to episode {cfg['episodes']})")
