@@ -1125,15 +1125,20 @@ def test_wall_scenario_start_is_what_it_says():
 # =================================================================================
 # Runs that lose nothing: signals, kills, resume, damaged folders, bad input
 # =================================================================================
-def interrupt_at_step(monkeypatch, step):
-    """A real SIGINT to this process as soon as the run has taken the given decision."""
-    after_step = runs.Run.after_step
+def interrupt_after(monkeypatch, method, reached):
+    """A real SIGINT to this process as soon as runs.Run.<method> returns with reached(run) true."""
+    original = getattr(runs.Run, method)
 
-    def step_then_signal(self, *a):
-        after_step(self, *a)
-        if self.total_steps == step:
+    def then_signal(self, *a):
+        original(self, *a)
+        if reached(self):
             os.kill(os.getpid(), signal.SIGINT)
-    monkeypatch.setattr(runs.Run, "after_step", step_then_signal)
+    monkeypatch.setattr(runs.Run, method, then_signal)
+
+
+def interrupt_at_episode(monkeypatch, episode):
+    """A real SIGINT to this process as soon as the run finishes the given episode."""
+    interrupt_after(monkeypatch, "end_episode", lambda run: run.episode == episode)
 
 
 def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
@@ -1144,7 +1149,7 @@ def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_pat
     step = int(np.random.default_rng().integers(ends[0] + 1, ends[-2]))   # a random moment ...
     step += step in ends                                         # ... inside an episode
     with monkeypatch.context() as m:
-        interrupt_at_step(m, step)
+        interrupt_after(m, "after_step", lambda run: run.total_steps == step)
         assert train.main(args + ["--out", cut]) == 130          # the signal landed mid-run
     assert f"continue with: python train.py --resume {cut}" in capsys.readouterr().out
     assert len(read_log(cut)) == sum(e < step for e in ends)     # the episode in flight is not logged
@@ -1179,17 +1184,6 @@ def test_sigkill_during_a_checkpoint_write_leaves_the_last_checkpoint_loadable(t
         agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))   # never half-written
         assert agent.meta["episode"] > 0
         assert os.stat(os.path.join(out, "checkpoint.npz")).st_mtime_ns >= before
-
-
-def interrupt_at_episode(monkeypatch, episode):
-    """A real SIGINT to this process as soon as the run finishes the given episode."""
-    end_episode = runs.Run.end_episode
-
-    def end_then_signal(self, *a):
-        end_episode(self, *a)
-        if self.episode == episode:
-            os.kill(os.getpid(), signal.SIGINT)
-    monkeypatch.setattr(runs.Run, "end_episode", end_then_signal)
 
 
 def test_an_extended_run_interrupted_again_continues_to_its_new_target(tmp_path, monkeypatch):
