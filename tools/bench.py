@@ -196,7 +196,7 @@ def test_suite_s():
 
 def measure(steps, tests):
     """Every number of the table, and its rows: [what, time, ratio]."""
-    r, rows = {}, []
+    r, rows = {"load_average": os.getloadavg()[0]}, []   # other work on the machine, before any timing
     for name, k in (("paper", 1), ("improved", 2)):
         us, physics, visited, hover = env_side_by_side_us(PRESETS[name])
         r[f"env_step_us_{name}"], r[f"env_physics_us_{name}"] = us, physics
@@ -232,7 +232,7 @@ def measure(steps, tests):
     if tests:
         r["test_suite_s"] = test_suite_s()
         rows.append(["5. python -m pytest -q test_all.py", f"{r['test_suite_s']:.0f} s", ""])
-    r["rows"], r["load_average"] = rows, os.getloadavg()[0]     # other work on the machine, as it ran
+    r["rows"] = rows
     return r
 
 

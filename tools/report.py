@@ -370,8 +370,8 @@ def command_times(results):
     return (f"Measured on one core of a 2-core machine with a run training on the other: the paper's "
             f"2000 episodes took {paper['wall_minutes']:.1f} min ({paper['steps']:,} decisions), and "
             f"`python train.py --reward improved` stopped by itself after {min(minutes):.1f} to "
-            f"{max(minutes):.1f} min ({len(minutes)} seeds); the tests took {bench['test_suite_s']:.0f} s at a "
-            f"load average of {bench['load_average']:.1f}. A slower or busier machine takes up to about half again.")
+            f"{max(minutes):.1f} min ({len(minutes)} seeds); the tests took {bench['test_suite_s']:.0f} s (the "
+            f"machine's load average {bench['load_average']:.1f} as the benchmark began). A slower or busier machine takes up to about half again.")
 
 
 def paper_failure(results):
@@ -436,7 +436,7 @@ def bench_in_short(results):
     return (f"Training loop of the improved preset: {b['loop_us']:.0f} us per decision, {b['loop_us'] / b['loop_floor_us']:.2f} x "
             f"the sum of its parts alone (learn() {b['learn_us_improved']:.0f} us, {b['learn_us_improved'] / b['floor_us_improved']:.2f} "
             f"x its numpy calls alone; env.step {b['env_step_us_improved']:.0f} us); the tests {b['test_suite_s']:.0f} s; "
-            f"the machine's load average {b['load_average']:.1f} as it ran.")
+            f"the machine's load average {b['load_average']:.1f} as it began.")
 
 
 def ppo_budget(results):
