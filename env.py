@@ -194,8 +194,9 @@ class QuadEnv:
     The defaults are the paper's MDP; the improved path adds action_repeat (a decision every
     k x 0.01 s), action="hover" (u in [-1, 1] around hover) and obs_extras (memory after the 29
     inputs). world: None (the paper's room) or a real_room.world.World; sensors: None or a
-    real_room.sensors.Sensors for the obs_extras past OBS_EXTRAS. yardstick=False drops info["paper_reward"] and the rays
-    of the steps inside a decision that only it reads (train.py's loop never does)."""
+    real_room.sensors.Sensors for the obs_extras past OBS_EXTRAS. yardstick=False drops
+    info["paper_reward"] and the rays of the steps inside a decision that only it reads (train.py's
+    loop never does)."""
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",

@@ -171,6 +171,7 @@ class TrackPD(HoldPD):
     def __init__(self, dt, blind_at, rates_at, keep, leak):
         super().__init__(dt, blind_at, walls=False)
         self.rates_at, self.keep, self.leak, self.flow_at = rates_at, keep, leak, blind_at - 3
+        self.fuse_keep = math.exp(-dt / FUSE_TIME)           # the flow's weight is 1 - this, per decision
 
     def reset(self):
         super().reset()
@@ -183,7 +184,7 @@ class TrackPD(HoldPD):
         toward the flow velocity over FUSE_TIME."""
         R, flow = obs[:9].reshape(3, 3), self.flow_velocity(obs)
         a = turn((R @ obs[9:12])[:2], -yaw)                  # specific force: gravity is vertical
-        keep = math.exp(-self.dt / FUSE_TIME)
+        keep = self.fuse_keep
         self.v = flow if self.v is None else keep * (self.v + self.dt * a) + (1 - keep) * flow
         return self.v
 

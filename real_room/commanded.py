@@ -177,8 +177,9 @@ class CommandedEnv(Wrapper):
         if self.prevent is None:
             return command + SETPOINT_REACH * a
         moving = float(np.any(command != 0.0))               # a stick let go is the hold's, uncorrected
-        filtered_setpoint = command + SETPOINT_REACH * self.prevent(self.obs)   # prevent(command), as the
-        return filtered_setpoint + moving * self.residual * a                # filter's baseline flies it
+        # prevent(command), through the filter's action as its baseline flies it (the same to the last bit)
+        filtered_setpoint = command + SETPOINT_REACH * self.prevent(self.obs)
+        return filtered_setpoint + moving * self.residual * a
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64)

@@ -47,10 +47,10 @@ def level(yaw):
     return {"vel": [0, 0, 0], "angvel": [0, 0, 0], "quat": quadenv.yaw_quat(yaw)}
 
 
-def row_start(row, rng, half_width=quadenv.ROOM_HALF_WIDTH):
+def row_start(row, rng):
     """(reset options with the command, the wall's inward normal or the pillar's centre) of one
     flight: level and still at 2 to 3 m, facing a random way, the command in its heading frame."""
-    yaw, z = rng.uniform(-math.pi, math.pi), rng.uniform(2.0, 3.0)
+    yaw, z, half_width = rng.uniform(-math.pi, math.pi), rng.uniform(2.0, 3.0), quadenv.ROOM_HALF_WIDTH
     normal = np.array([(1, 0), (-1, 0), (0, 1), (0, -1)][rng.integers(4)], float)   # towards the wall
     along = np.array([-normal[1], normal[0]])
     if row.startswith("wall"):        # 3.5 m from a wall, straight at it
@@ -100,6 +100,8 @@ def fly(env, make, row, seed):
 
 
 def flight_numbers(env, row, aim, start, trace, crashed):
+    """A flight's numbers from its trace [(pos, heading-frame velocity, command, s since the stick
+    moved, yaw rate)]: contact-free, yaw rate, drift, speed; per row closest and along; sticks' errors."""
     pos, vel, command = (np.array([t[k] for t in trace]) for k in range(3))
     numbers = {"contact_free": not crashed, "yaw_rate_dps": math.degrees(np.mean(np.abs([t[4] for t in trace]))),
                "drift_m": float(np.linalg.norm(pos[-1] - start)), "mean_speed": float(np.mean(np.linalg.norm(vel, axis=1)))}
