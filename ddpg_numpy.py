@@ -169,8 +169,11 @@ class DDPG:
                  batch_size=BATCH_SIZE, actor_lr=ACTOR_LR, critic_lr=CRITIC_LR, gamma=GAMMA,
                  tau=TAU, obs_scale=None, dtype=np.float64, actor_out="clip", act_low=0.0,
                  act_high=1.0):
-        if actor_out not in ("clip", "sigmoid", "tanh"):
-            raise ValueError(f"actor_out must be 'clip', 'sigmoid' or 'tanh', got {actor_out!r}")
+        for name, value, ok, what in (
+                ("actor_out", actor_out, actor_out in ("clip", "sigmoid", "tanh"), "one of clip, sigmoid, tanh"),
+                ("gamma", gamma, 0 < gamma <= 1, "in (0, 1]"), ("tau", tau, 0 <= tau < 1, "in [0, 1)")):
+            if not ok:
+                raise ValueError(f"{name}: must be {what}, got {value!r}")
         S, A, dt = obs_dim, act_dim, np.dtype(dtype)
         self.config = dict(obs_dim=S, act_dim=A, seed=seed, hidden=list(hidden),
                            buffer_size=buffer_size, batch_size=batch_size, actor_lr=actor_lr,

@@ -2,8 +2,9 @@
 calling convention (reset -> (obs, info), step -> (obs, r, terminated, truncated, info)).
 
 Reading order: the numbers of IV.A, the reward terms of eq. (7) to (10) and the improved ones,
-small helpers, QuadEnv. Beside it, never imported here: real_room/ (the world that varies, the
-flow deck) and class_kit/gymnasium_env.py (Gymnasium's view)."""
+small helpers, QuadEnv. A world that varies and more sensors are objects QuadEnv is handed (the
+interface is in its docstring; real_room/ holds the real room's); nothing past the paper is
+imported here."""
 import math
 import os
 
@@ -11,7 +12,6 @@ import mujoco
 import numpy as np
 
 XML_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "quad.xml")
-PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION   # what get_state saves of MjData
 
 # ---- every number of the room, its sensors and its MDP (IV.A, V.B, Tables II, III)
 ROOM_HALF_WIDTH = 4.5         # m, walls at x, y = +-4.5 (IV.A: 9 m x 9 m)
@@ -35,15 +35,14 @@ LAYOUTS = {
 }
 REWARDS = ("paper", "improved", "paper-velocity")   # the last: eq. (10) and V.C's velocity penalties alone
 ACTIONS = ("rotor", "hover")  # rotor: a in [0, 1] (IV.A); hover: u in [-1, 1] around hover
-OBS_EXTRAS = ("prev_action", "range_delta")   # optional memory after the 29; real_room/sensors.py adds more
+OBS_EXTRAS = ("prev_action", "range_delta")   # optional memory after the 29 (a Sensors object adds more)
 
 # The IMU saturates like a real one at its widest full-scale setting: +-16 g and
 # +-2000 deg/s (InvenSense MPU-6000/6050 and TDK ICM-42688-P datasheets). Readings
 # beyond are clipped, so every observation has a finite bound.
 ACC_RANGE = 16 * 9.81                 # m/s^2
 GYRO_RANGE = math.radians(2000.0)     # rad/s
-IMU_LIMITS = np.array([ACC_RANGE] * 3 + [GYRO_RANGE] * 3)
-IMU_FULL_SCALE = IMU_LIMITS.tolist()  # the same, as the floats each step clips with
+IMU_FULL_SCALE = [ACC_RANGE] * 3 + [GYRO_RANGE] * 3
 UNIT = [1.0] * 4                      # action="hover": each u is clipped to [-1, 1]
 
 # ---- past the paper (V.C, VI): weights of the improved reward, per decision
@@ -82,8 +81,8 @@ def collision_reward(collided, penalty=COLLISION_PENALTY):
     return -penalty if collided else 0.0  # eq. (9)
 
 
-def paper_reward_terms(roll, pitch, ranges, collided, penalty):
-    """The three terms of eq. (10), by name."""
+def paper_reward_terms(roll, pitch, ranges, collided, penalty=COLLISION_PENALTY):
+    """The three terms of eq. (10), by name (the paper's penalty of a crash, or another)."""
     return {"orientation": orientation_reward(roll, pitch),
             "ranges": range_reward(ranges),
             "collision": collision_reward(collided, penalty)}
@@ -111,14 +110,14 @@ def action_penalty(u, u_prev, w_size, w_change):
     return -w_size * sum([x * x for x in u]), -w_change * sum(change)
 
 
-def improved_reward_terms(paper, collided, penalty, vel, angvel, u, u_prev, w=IMPROVED_WEIGHTS):
-    """The improved reward's terms by name, from the paper's terms (paper_reward_terms)
-    rescaled and V.C's penalties; their sum is the reward (weights w, IMPROVED_WEIGHTS above)."""
+def improved_reward_terms(paper, vel, angvel, u, u_prev, w=IMPROVED_WEIGHTS):
+    """The improved reward's terms by name, from the paper's terms (paper_reward_terms, with the
+    improved crash penalty) rescaled and V.C's penalties; their sum is the reward (weights w)."""
     size, change = action_penalty(u, u_prev, w["action"], w["action_change"])
     return {"alive": w["alive"],
             "orientation": w["orientation"] * paper["orientation"],
             "ranges": w["ranges"] * paper["ranges"],
-            "collision": collision_reward(collided, penalty),
+            "collision": paper["collision"],
             "yaw_rate": yaw_rate_penalty(angvel, w["yaw_rate"]),
             "angular_velocity": angular_velocity_penalty(angvel, w["angular_velocity"]),
             "linear_velocity": linear_velocity_penalty(vel, w["linear_velocity"]),
@@ -193,34 +192,42 @@ class QuadEnv:
     """Quadrotor in the 9 x 9 x 6 m room; obs s = {R, alpha, omega, d_r} (IV.A), a = rotor commands.
     The defaults are the paper's MDP; the improved path adds action_repeat (a decision every
     k x 0.01 s), action="hover" (u in [-1, 1] around hover) and obs_extras (memory after the 29
-    inputs). world: None (the paper's room) or a real_room.world.World; sensors: None or a
-    real_room.sensors.Sensors for the obs_extras past OBS_EXTRAS. yardstick=False drops
-    info["paper_reward"] and the rays of the steps inside a decision that only it reads (train.py's
-    loop never does)."""
+    inputs). info["paper_reward"] is eq. (10) of each decision, whatever the reward.
+
+    What goes past the paper is handed in, and asked only this (real_room/ holds the real room's):
+      world    compile(spec) -> the model, once; reset(env) each episode, after the start is drawn
+               (it may move the walls: env.half_width); command(ctrl) -> the rotor commands applied
+               now, and step(env) before the physics, each decision; sense(truth, rng) -> what the
+               sensors report of the true readings; reward_terms(pos) -> its own reward terms
+               (reward="improved"). None: the paper's room.
+      sensors  names: the obs_extras blocks it makes; attach(env): then .sizes, .bounds (low list,
+               high list) and .scale of each block; reset() each episode; block(name, env, delta,
+               imu) -> the block's list. None: the paper's inputs and OBS_EXTRAS alone.
+    Either keeps state only within an episode."""
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
                  collision_penalty=None, action_repeat=1, action="rotor",
-                 obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY, sensors=None,
-                 yardstick=True):
+                 obs_extras=(), world=None, hover_authority=HOVER_AUTHORITY, sensors=None):
         for name, value, allowed in (("reward", reward, REWARDS), ("layout", layout, LAYOUTS),
                                      ("action", action, ACTIONS)):
             if value not in allowed:
-                raise ValueError(f"unknown {name} {value!r}: choose from {', '.join(allowed)}")
+                raise ValueError(f"{name}: unknown {value!r} (choose from {', '.join(allowed)})")
+        known = OBS_EXTRAS + (sensors.names if sensors else ())
         for extra in obs_extras:
-            if extra not in OBS_EXTRAS + (sensors.names if sensors else ()):
-                raise ValueError(f"unknown obs_extras {extra!r}: choose from {', '.join(OBS_EXTRAS)}, "
-                                 "or build with evaluate.make_env for the inputs of real_room/sensors.py")
-        if int(max_steps) < 1 or int(action_repeat) < 1:
-            raise ValueError(f"max_steps and action_repeat must be >= 1, got {max_steps}, {action_repeat}")
-        self.world, self.yardstick = world, bool(yardstick)   # world None: the paper's room
+            if extra not in known:
+                raise ValueError(f"obs_extras: unknown {extra!r} (choose from {', '.join(known)})")
+        for name, value in (("max_steps", max_steps), ("action_repeat", action_repeat)):
+            if int(value) < 1:
+                raise ValueError(f"{name}: must be an integer > 0, got {value}")
+        if not 0.0 < float(hover_authority) <= HOVER_COMMAND:
+            raise ValueError(f"hover_authority: must be in (0, {HOVER_COMMAND}], got {hover_authority}")
+        self.world = world                    # None: the paper's room
         self.reward_kind, self.layout, self.action_kind = reward, layout, action
         if collision_penalty is None:   # eq. (9)'s 5000, or its rescaled 50 for the improved reward
             collision_penalty = IMPROVED_COLLISION_PENALTY if reward == "improved" else COLLISION_PENALTY
         self.max_steps, self.collision_penalty = int(max_steps), float(collision_penalty)
         self.action_repeat, self.obs_extras = int(action_repeat), tuple(obs_extras)
         self.authority = float(hover_authority)     # action="hover": rotor = 0.34 + authority u
-        if not 0.0 < self.authority <= HOVER_COMMAND:
-            raise ValueError(f"hover_authority must be in (0, {HOVER_COMMAND}], got {hover_authority}")
         self.model = compile_model(layout, world)
         self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep * self.action_repeat   # s per decision
@@ -260,8 +267,9 @@ class QuadEnv:
                  "range_delta": ([-RANGE_CUTOFF] * n, [RANGE_CUTOFF] * n),
                  **(self.sensors.bounds if self.sensors else {})}
         r = 1.0 + 1e-9   # rotation entries are cosines; the slack covers rounding
-        lo = [[-r] * 9, -IMU_LIMITS, [0.0] * n] + [extra[e][0] for e in self.obs_extras]
-        hi = [[r] * 9, IMU_LIMITS, [RANGE_CUTOFF] * n] + [extra[e][1] for e in self.obs_extras]
+        imu = np.array(IMU_FULL_SCALE)
+        lo = [[-r] * 9, -imu, [0.0] * n] + [extra[e][0] for e in self.obs_extras]
+        hi = [[r] * 9, imu, [RANGE_CUTOFF] * n] + [extra[e][1] for e in self.obs_extras]
         return np.concatenate(lo), np.concatenate(hi)
 
     def rotor_commands(self, a):
@@ -281,38 +289,11 @@ class QuadEnv:
 
     def kwargs(self):
         """The constructor arguments that rebuild this environment, its world left out:
-        QuadEnv(**env.kwargs()) flies the paper's room (evaluate.make_env adds the inputs)."""
+        QuadEnv(**env.kwargs()) flies the paper's room (with sensors, real_room/train.py's env_of)."""
         return {"reward": self.reward_kind, "layout": self.layout, "max_steps": self.max_steps,
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
                 "hover_authority": self.authority}
-
-    # ---- saving and restoring an episode in flight (for interrupted training runs)
-    def get_state(self):
-        """Everything needed to continue this episode bit for bit, JSON-serialisable."""
-        physics = np.empty(mujoco.mj_stateSize(self.model, PHYSICS_STATE))
-        mujoco.mj_getState(self.model, self.data, physics, PHYSICS_STATE)
-        return {"physics": physics.tolist(), "t": self.t, "obs": self._last_obs.tolist(),
-                "truth": self._truth, "u_prev": self._u_prev, "ranges_prev": self._seen_prev,
-                "world": self.world and self.world.get_state(),
-                "rng": None if self.np_random is None else self.np_random.bit_generator.state,
-                **(self.sensors.get_state() if self.sensors else {})}
-
-    def set_state(self, state):
-        """Restore what get_state returned; returns the observation of that moment."""
-        if self.world:
-            self.world.set_state(state["world"], self)
-        mujoco.mj_setState(self.model, self.data, np.array(state["physics"]), PHYSICS_STATE)
-        mujoco.mj_forward(self.model, self.data)
-        self.t, self._last_obs, self._truth = state["t"], np.array(state["obs"]), state["truth"]
-        self._u_prev, self._seen_prev = state["u_prev"], state["ranges_prev"]
-        if self.sensors:
-            self.sensors.set_state(state)
-        self._last_info = dict(zip(("pos", "vel", "angvel"), self._kinematics()))
-        self.np_random = np.random.default_rng()
-        if state["rng"] is not None:
-            self.np_random.bit_generator.state = state["rng"]
-        return self._last_obs.copy()
 
     # ---- Gymnasium-style API
     def reset(self, seed=None, options=None):
@@ -344,7 +325,8 @@ class QuadEnv:
         if self.sensors:
             self.sensors.reset()
         obs = self._observation(self._u_prev)
-        return obs, self._info(self._u_prev, collided=False, unstable=False, paper_inside=0.0)
+        self._last_info = self._info(self._u_prev, collided=False, unstable=False, paper_inside=0.0)
+        return obs, self._last_info
 
     def step(self, action):
         """Apply an action (4,) for action_repeat x 0.01 s: rotor commands in [0, 1]
@@ -366,39 +348,31 @@ class QuadEnv:
         collided = unstable = False
         paper_inside = 0.0   # eq. (10) summed over the 0.01 s steps inside this decision
         for k in range(self.action_repeat):
-            inside = k < self.action_repeat - 1
-            sensed = self.yardstick or not inside
-            unstable = not self._advance(sensed)
+            unstable = not self._advance()
             collided = unstable or self.data.ncon > 0 or not inside_room(self._pos.tolist(), self.half_width)
             if collided:
                 break
-            if inside and self.yardstick:
+            if k < self.action_repeat - 1:
                 paper_inside += self._paper_reward_inside()
         if not unstable:   # the acceleration stage again, so that the accelerometer reads the state
-            skip = mujoco.mjtStage.mjSTAGE_VEL if sensed else mujoco.mjtStage.mjSTAGE_NONE   # reached
-            mujoco.mj_forwardSkip(self.model, self.data, skip, 0)   # (all of it after an unsensed crash)
+            mujoco.mj_forwardSkip(self.model, self.data, mujoco.mjtStage.mjSTAGE_VEL, 0)
         self.t += 1
         # a diverged state is never returned: keep the last good reading
         obs = self._last_obs if unstable else self._observation(u)
-        info = self._info(u, collided, unstable, paper_inside)
+        info = self._last_info = self._info(u, collided, unstable, paper_inside)
         reward = sum(info["reward_terms"].values())  # eq. (10) = (7) + (8) + (9), or the improved terms
         terminated = collided
         truncated = self.t * self.action_repeat >= self.max_steps and not terminated
         return obs, reward, terminated, truncated, info
 
     # ---- internals
-    def _advance(self, sense=True):
-        """One physics step, contacts (and if sense, sensors) at the NEW state, where mj_step leaves
-        them a step stale: mj_step2 (actuation, acceleration, Euler step), then mj_step1 (kinematics,
-        contacts, rays, gyro), or without sense its two stages alone. The accelerometer waits for
-        step's mj_forwardSkip, once per decision."""
+    def _advance(self):
+        """One physics step, contacts and sensors at the NEW state, where mj_step leaves them a step
+        stale: mj_step2 (actuation, acceleration, Euler step), then mj_step1 (kinematics, contacts,
+        rays, gyro). The accelerometer waits for step's mj_forwardSkip, once per decision."""
         m, d = self.model, self.data
         mujoco.mj_step2(m, d)
-        if sense:
-            mujoco.mj_step1(m, d)
-        else:
-            mujoco.mj_fwdPosition(m, d)
-            mujoco.mj_fwdVelocity(m, d)
+        mujoco.mj_step1(m, d)
         # quad.xml disables MuJoCo's auto-reset, so a diverged state shows as non-finite
         # or absurd velocities (MuJoCo's own warning threshold is 1e10)
         v = self._qvel
@@ -440,43 +414,36 @@ class QuadEnv:
         self._last_obs = np.array(obs, dtype=np.float64)   # kept: a diverged step reports the last finite one
         return self._last_obs
 
-    def reward_terms(self, paper, collided, vel, angvel, u, u_prev, pos=None):
-        """This environment's reward terms by name, from eq. (10)'s terms `paper`: eq. (7)-(9)
-        with this environment's crash penalty, or the improved set and the world's (pos (3,))."""
+    def _reward_terms(self, paper, vel, angvel, u, u_prev, pos):
+        """This environment's reward terms by name, from eq. (10)'s terms `paper` (with this
+        environment's crash penalty): those alone, with V.C's velocity penalties, or the improved
+        set and the world's (pos (3,))."""
         if self.reward_kind == "paper":
-            return dict(paper, collision=collision_reward(collided, self.collision_penalty))
+            return paper
         if self.reward_kind == "paper-velocity":
             w = VELOCITY_WEIGHTS
-            return dict(paper, collision=collision_reward(collided, self.collision_penalty),
-                        linear_velocity=linear_velocity_penalty(vel, w["linear_velocity"]),
+            return dict(paper, linear_velocity=linear_velocity_penalty(vel, w["linear_velocity"]),
                         angular_velocity=angular_velocity_penalty(angvel, w["angular_velocity"]),
                         yaw_rate=yaw_rate_penalty(angvel, w["angular_velocity"]))   # all of omega
-        terms = improved_reward_terms(paper, collided, self.collision_penalty, vel, angvel, u, u_prev)
+        terms = improved_reward_terms(paper, vel, angvel, u, u_prev)
         if self.world:
             terms.update(self.world.reward_terms(pos))
         return terms
 
-    def reward_term_names(self):
-        """The keys of info["reward_terms"], in order."""
-        z, paper = np.zeros(3), paper_reward_terms(0.0, 0.0, np.full(self.n_ranges, RANGE_CUTOFF), False, 0.0)
-        return list(self.reward_terms(paper, False, z, z, np.zeros(self.act_dim), np.zeros(self.act_dim), z))
-
     def _info(self, u, collided, unstable, paper_inside):
-        """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover; with
-        the yardstick, eq. (10) of the decision: paper_inside, its inner steps', and the state's."""
+        """Angles, ranges, kinematics and the reward terms of this step; u (4,) around hover;
+        eq. (10) of the decision: paper_inside, its inner steps', and the state's."""
         roll, pitch, yaw = euler_zyx(self._truth[:9])   # the reward sees the truth, not the sensors
         ranges = self._truth[15:]
         if unstable:  # the physics holds NaN: report where it last was
             pos, vel, angvel = (self._last_info[k] for k in ("pos", "vel", "angvel"))
         else:
             pos, vel, angvel = self._kinematics()
-        paper = paper_reward_terms(roll, pitch, ranges, collided, COLLISION_PENALTY)   # eq. (10)
-        terms = self.reward_terms(paper, collided, vel.tolist(), angvel.tolist(), u, self._u_prev, pos)
+        paper = paper_reward_terms(roll, pitch, ranges, collided, self.collision_penalty)
+        terms = self._reward_terms(paper, vel.tolist(), angvel.tolist(), u, self._u_prev, pos)
         self._u_prev = u
-        self._last_info = {"reward_terms": terms, "roll": roll, "pitch": pitch, "yaw": yaw,
-                           "ranges": ranges, "pos": pos, "vel": vel, "angvel": angvel,
-                           "collided": bool(collided), "unstable": bool(unstable),
-                           "ncon": int(self.data.ncon), "t": self.t}
-        if self.yardstick:
-            self._last_info["paper_reward"] = paper_inside + sum(paper.values())
-        return self._last_info
+        yardstick = paper["orientation"] + paper["ranges"] + collision_reward(collided)   # eq. (10), -5000
+        return {"reward_terms": terms, "roll": roll, "pitch": pitch, "yaw": yaw,
+                "ranges": ranges, "pos": pos, "vel": vel, "angvel": angvel,
+                "collided": bool(collided), "unstable": bool(unstable),
+                "ncon": int(self.data.ncon), "t": self.t, "paper_reward": paper_inside + yardstick}

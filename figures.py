@@ -1,12 +1,15 @@
 """The figures of evaluate.py's flights (IV.C, V.B): Fig. 7 and Fig. 8 analogues, the rotor
-commands over a flight, and the paths in the room. python evaluate.py draws them; each names
-its scenario, its controllers and the checkpoint the agent flew.
+commands over a flight, and the paths in the room; python evaluate.py draws them, each naming
+its scenario, its controllers and the checkpoint the agent flew. And a run's training.png, the
+analogue of Fig. 6, which train.py draws as a run ends.
 """
+import json
 import os
 
 import numpy as np
 
 import env as quadenv
+import runs
 
 SCENARIO_TITLES = {"test": "Table III test starts",
                    "wall": "wall scenario (1.5 m from a wall, flying at it at 1 m/s)"}
@@ -221,3 +224,111 @@ def savefig(fig, out, name):
     path = os.path.join(out, name)
     fig.savefig(path, dpi=100)
     return path
+
+
+# ---- a run's training.png (Fig. 6)
+def moving_average(x, k):
+    """Mean of each window of k values, aligned with the window's last entry."""
+    return np.convolve(x, np.ones(k) / k, mode="valid")
+
+
+def training_events(cfg, ep, steps, validations):
+    """(episode, label, style) of what changes during a run: the end of the warm-up, the
+    noise switch (IV.B), the end of the curriculum and of the world's ramp, and the episode
+    of the kept policy."""
+    events = []
+    if cfg.get("warmup") and steps[-1] >= cfg["warmup"]:
+        events.append((ep[np.argmax(steps >= cfg["warmup"])], f"warm-up ends ({cfg['warmup']:,} "
+                       "random steps)", dict(color="gray", ls="--")))
+    if cfg.get("noise_mean") != cfg.get("noise_mean_after") and cfg.get("noise_switch", 0) <= ep[-1]:
+        events.append((cfg["noise_switch"], f"noise N({cfg['noise_mean']:g}, {cfg['noise_std']:g}) -> "
+                       f"N({cfg['noise_mean_after']:g}, {cfg['noise_std']:g})",
+                       dict(color="tab:purple", ls="--")))
+    if cfg.get("curriculum") and cfg["curriculum"] <= ep[-1]:
+        events.append((cfg["curriculum"], "curriculum ends: Table II starts only",
+                       dict(color="tab:brown", ls="-.")))
+    if cfg.get("world_ramp") and cfg.get("world", "nominal") != "nominal" and cfg["world_ramp"] <= ep[-1]:
+        events.append((cfg["world_ramp"], f"the {cfg['world']} world at its full ranges",
+                       dict(color="tab:cyan", ls="-.")))
+    if validations:
+        best = runs.best(validations)
+        events.append((best["episode"], f"kept policy, best.npz (episode {best['episode']})",
+                       dict(color="tab:red", ls=":")))
+    return events
+
+
+def plot_training(out):
+    """training.png, the analogue of Fig. 6, from log.csv, config.json and the checkpoint's
+    validations: return, length and crash rate per episode, validation, critic loss and Q."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = runs.read_log_rows(out)
+    if not rows:
+        return
+    try:
+        with open(os.path.join(out, "config.json")) as f:
+            cfg = json.load(f)
+    except (OSError, ValueError):
+        cfg = {}
+    validations = runs.read_validations(out)
+    col = lambda k, kind=float: np.array([kind(r[k]) for r in rows])
+    ep, steps, crashed = col("episode", int), col("steps", int), col("crashed")
+    decision = quadenv.compile_model(cfg.get("layout", "a")).opt.timestep * cfg.get("action_repeat", 1)
+    k = min(100, len(rows))
+    fig, axes = plt.subplots(3, 2, figsize=(13, 9.5), sharex=True)
+    fig.subplots_adjust(left=0.07, right=0.98, top=0.91, bottom=0.09, hspace=0.12, wspace=0.22)
+    series = ((axes[0, 0], col("return"), f"return ({cfg.get('reward', '?')} reward)"),
+              (axes[1, 0], col("length") * decision, "episode length (s)"))
+    for ax, y, label in series:
+        ax.plot(ep, y, lw=0.5, alpha=0.5, color="tab:blue", label="per episode")
+        ax.plot(ep[k - 1:], moving_average(y, k), lw=2, color="tab:orange",
+                label=f"mean of the last {k}")
+        ax.set_ylabel(label)
+    axes[0, 0].legend(loc="upper left", fontsize=8)
+    if cfg.get("max_steps"):
+        cap = cfg["max_steps"] * decision / cfg.get("action_repeat", 1)
+        axes[1, 0].axhline(cap, color="k", ls=":", lw=1, label=f"episode cap, {cap:g} s")
+        axes[1, 0].legend(loc="center left", fontsize=8)
+    axes[2, 0].plot(ep[k - 1:], 100 * moving_average(crashed, k), color="tab:orange")
+    axes[2, 0].set(ylabel=f"crashed, last {k} episodes (%)", ylim=(-3, 103), xlabel="episode")
+    ax = axes[0, 1]
+    if validations:
+        v_ep = [v["episode"] for v in validations]
+        ax.plot(v_ep, [v["score"] for v in validations], "-", color="tab:green", lw=1)
+        passes = [v for v in validations if v["passes"]]
+        ax.plot(v_ep, [v["score"] for v in validations], "o", mfc="none", color="tab:green",
+                ms=4, label="validation score")
+        ax.plot([v["episode"] for v in passes], [v["score"] for v in passes], "o",
+                color="tab:green", ms=4, label="passes the bar")
+        world = "\n+ 10 x the share of its world's flights survived" if "world_survived" in validations[0] else ""
+        ax.set_title(f"validation every {cfg.get('eval_every', '?')} episodes on {validations[0]['episodes']} "
+                     "Table III starts\nscore = flights survived + mean time (s) / 100 "
+                     f"- tilt (deg) / 10 - yaw rate (deg/s) / 100{world}", fontsize=8)
+        ax.set_ylabel("validation score")
+        ax.legend(loc="upper left", fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no validation in this run (--eval-every 0)", ha="center",
+                va="center", transform=ax.transAxes, color="gray")
+        ax.set(yticks=[])
+    learned = col("critic_loss") != 0                       # no update yet: nothing to show
+    for ax, key, label in ((axes[1, 1], "critic_loss", "critic loss, eq. (3)\n(mean per episode)"),
+                           (axes[2, 1], "q_mean", "Q(s, a) of the minibatches\n(mean per episode)")):
+        ax.plot(ep[learned], col(key)[learned], lw=0.7, color="tab:blue")
+        ax.set_ylabel(label)
+    if learned.any():
+        axes[1, 1].set_yscale("log")
+    axes[2, 1].set_xlabel("episode")
+    events = training_events(cfg, ep, steps, validations)
+    for x, label, style in events:
+        for ax in axes.flat if validations else np.delete(axes.flat, 1):
+            ax.axvline(x, lw=1.2, **style, label=label if ax is axes[2, 0] else None)
+    if events:
+        fig.legend(*axes[2, 0].get_legend_handles_labels(), loc="lower center",
+                   ncol=len(events), frameon=False)
+    name = os.path.basename(os.path.abspath(out))
+    fig.suptitle(f"Training run {name}: {cfg.get('reward', '?')} reward, seed {cfg.get('seed', '?')}, "
+                 f"{ep[-1]} episodes, {steps[-1]:,} steps in {runs.clock(float(rows[-1]['wall_seconds']))} "
+                 "(cf. Fig. 6 of the paper)", fontsize=11)
+    fig.savefig(os.path.join(out, "training.png"), dpi=100)
+    plt.close(fig)

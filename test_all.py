@@ -6,8 +6,6 @@ that lose nothing, and past the paper. Each test asserts a number that could be 
 physics against hand calculations, rewards against hand-worked cases, gradients against
 finite differences, and same seed -> same numbers.
 """
-import runs  # noqa: I001  (first: the same float kernels as the programs the tests start)
-
 import ast
 import copy
 import csv
@@ -33,25 +31,35 @@ import ddpg_numpy as dd
 import env as quadenv
 import evaluate
 import figures
+import runs
 import train
 from class_kit.exercises import numerical_grad as num_grad   # centred finite differences, h = 1e-5
 from controllers import pd
 from real_room import residual, sensors
+from real_room import train as room
 from real_room import world as quadworld
+from real_room.commanded import CommandedEnv
 from ddpg_numpy import (ACTOR_LR, BATCH_SIZE, BUFFER_SIZE, CRITIC_LR, DDPG, FORMAT, GAMMA, HIDDEN,
                         MLP, OUT_KINDS, TAU, Adam, CheckpointError, ReplayBuffer, soft_update)
 from env import QuadEnv, collision_reward, orientation_reward, range_reward
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+# the programs the tests start find the float kernels pinned, and need not start again (runs.start)
+os.environ.update({k: v for k, v in runs.PINNED.items() if k not in os.environ})
 G = 9.81
 LEVEL = [1.0, 0.0, 0.0, 0.0]
 STILL = {"vel": [0, 0, 0], "angvel": [0, 0, 0]}
 
 
+def make(world=None, **kwargs):
+    """The environment of these env_kwargs (real_room/train.py: env_of), in a world.World or none."""
+    return room.env_of(kwargs, world)
+
+
 def varied(world=None, hold=0.0, **kwargs):
     """QuadEnv(**kwargs) with its sensors, in a world.World of the given ranges and hold weight
     (none: the paper's room)."""
-    return evaluate.make_env(**kwargs, world=None if world is None else quadworld.World(world, hold))
+    return room.env_of(kwargs, None if world is None else quadworld.World(world, hold))
 
 
 def still_env(pos, quat=LEVEL, world=None, **kwargs):
@@ -84,7 +92,7 @@ def rot_from_euler(roll, pitch, yaw):
 def no_training_plot(request, monkeypatch):
     """Drawing training.png costs about 0.2 s a run: only tests asking for real_plot draw it."""
     if "real_plot" not in request.fixturenames:
-        monkeypatch.setattr(runs, "plot_training", lambda out: None)
+        monkeypatch.setattr(figures, "plot_training", lambda out: None)
 
 
 @pytest.fixture
@@ -477,26 +485,6 @@ def test_paper_reward_is_eq10_summed_over_the_physics_steps_of_a_decision():
         assert term == crashed and info["paper_reward"] == pytest.approx(total, rel=1e-12)
         assert r != pytest.approx(info["paper_reward"])     # it trains on something else
     assert info["paper_reward"] <= -5000.0                  # the crash decision
-
-
-@pytest.mark.parametrize("preset", ["improved", "robust"])
-def test_without_the_yardstick_the_loop_sees_the_same_flights_bit_for_bit(preset):
-    """train.py's loop env (yardstick=False) skips eq. (10) and the rays of the steps inside a
-    decision; its observations, rewards and ends are those of the env that measures them."""
-    cfg = train.new_config({"preset": preset})
-    flights = []
-    for env in (train.make_env(cfg), train.make_env(cfg, yardstick=False)):
-        rng, seen = np.random.default_rng(0), []
-        for seed in range(3):                             # crashes at steps inside decisions included
-            obs, _ = env.reset(seed=seed)
-            for _ in range(300):
-                obs, r, term, trunc, info = env.step(rng.uniform(-0.3, 0.3, 4))
-                seen.append(np.concatenate([obs, [r, term, trunc], list(info["reward_terms"].values())]))
-                if term or trunc:
-                    break
-        flights.append((np.array(seen), "paper_reward" in info))
-    (measured, with_yardstick), (loop, without) = flights
-    assert with_yardstick and not without and np.array_equal(measured, loop)
 
 
 # =================================================================================
@@ -904,7 +892,7 @@ def logged(lengths, seconds_per_step):
     return rows
 
 
-def test_time_left_counts_steps_of_the_recent_episodes_and_the_stop_rules_patience():
+def test_time_left_counts_steps_of_the_recent_episodes_and_the_stop_rules_patience(tmp_path):
     # 100 episodes of 10 steps at 0.01 s a step, then 100 of 100 steps at 0.02 s: 210 s so far
     rows = logged([10] * 100 + [100] * 100, [0.01] * 100 + [0.02] * 100)
     cfg = {"episodes": 400, "max_minutes": 0.0, "max_steps": 300, "action_repeat": 2, "warmup": 1000}
@@ -919,12 +907,12 @@ def test_time_left_counts_steps_of_the_recent_episodes_and_the_stop_rules_patien
     checks = [dict(scripted(9.0, True), episode=175), dict(scripted(8.0, True), episode=200)]
     left, say = runs.time_left(rows, rule, 200, 210.0, checks)   # stood 2 of 5: 75 episodes to go
     assert say == "left" and left == pytest.approx(75 * 100 * 0.02)
-    run = runs.Run("unused", dict(cfg, report_every=10), {}, None, [], rows,
-                   {"episode": 200, "total_steps": 11_000, "wall": 210.0, "validations": []})
-    run.t0, run.t0_steps = time.perf_counter() - 1.0, 10_000
+    run = runs.Run(str(tmp_path), dict(cfg, report_every=10), "train.py", rows)
+    run.t0 = time.perf_counter() - 1.0
     assert run.progress_line().endswith("0:03:30 elapsed, ~0:06:40 left")
     run.rows = rows[:50]
     assert run.progress_line().endswith("elapsed, learning starts at step 1,000")
+    run.close()
 
 
 def test_training_figure_marks_warm_up_noise_switch_curriculum_and_kept_policy():
@@ -933,16 +921,16 @@ def test_training_figure_marks_warm_up_noise_switch_curriculum_and_kept_policy()
            "noise_switch": 4, "curriculum": 6}
     validations = [{"episode": 2, "score": 1.0}, {"episode": 4, "score": 3.0},
                    {"episode": 6, "score": 3.0}]          # a tie keeps the first, as best.npz
-    events = runs.training_events(cfg, ep, steps, validations)
+    events = figures.training_events(cfg, ep, steps, validations)
     assert [(x, label.split()[0]) for x, label, _ in events] == [
         (3, "warm-up"), (4, "noise"), (6, "curriculum"), (4, "kept")]
     same_noise = dict(cfg, noise_mean=0.0, warmup=0, curriculum=20)   # nothing changes then
-    assert runs.training_events(same_noise, ep, steps, []) == []
+    assert figures.training_events(same_noise, ep, steps, []) == []
 
 
 def scripted(score, passes):
-    return {"score": score, "passes": passes, "n": 10, "survived": 10 if passes else 3,
-            "tilt": 2.0, "mean_abs_roll": 1.0, "mean_abs_pitch": 1.0, "mean_abs_yaw_rate": 5.0}
+    return {"score": score, "passes": passes, "episodes": 10, "survived": 10 if passes else 3,
+            "mean_abs_roll_deg": 1.0, "mean_abs_pitch_deg": 1.0, "mean_abs_yaw_rate_dps": 5.0}
 
 
 def test_stop_rule_waits_for_a_passing_best_and_then_for_its_patience():
@@ -961,7 +949,7 @@ def test_stop_rule_waits_for_a_passing_best_and_then_for_its_patience():
 
 def test_a_run_stops_once_its_scripted_validation_stops_improving(tmp_path, capsys, monkeypatch):
     scores = iter([(2.0, False), (9.0, True), (8.5, True), (9.0, True), (7.0, True), (9.9, True)])
-    monkeypatch.setattr(train, "validate", lambda agent, cfg, best: scripted(*next(scores)))
+    monkeypatch.setitem(train.CORE, "validate", lambda agent, cfg, make_env, best: scripted(*next(scores)))
     out = str(tmp_path / "run")
     assert train.main(["--episodes", "40", "--eval-every", "2", "--stop-after", "4",
                        "--out", out] + TINY) == 0
@@ -975,24 +963,25 @@ def test_a_run_stops_once_its_scripted_validation_stops_improving(tmp_path, caps
 
 
 def test_a_passing_candidate_is_confirmed_on_starts_of_its_own_before_it_is_kept(monkeypatch):
-    level = {"survived": True, "mean_abs_roll": 1.0, "mean_abs_pitch": 1.0, "mean_abs_yaw_rate": 5.0,
-             "time": 20.0, "paper_return": 0.0}
-    monkeypatch.setattr(train, "validation_flights", lambda agent, env, n: [level] * n)
+    level = {"survived": True, "crashed": False, "mean_abs_roll": 1.0, "mean_abs_pitch": 1.0, "mean_abs_yaw_rate": 5.0,
+             "time": 20.0, "return": 0.0, "paper_return": 0.0, "closest_wall": 4.0, "mean_speed": 0.0,
+             "near_start_share": 1.0}
+    monkeypatch.setattr(train, "fly", lambda agent, env, first, n, scenario="test": [level] * n)
     verdicts, asked = [False, True], []
 
-    def confirmation(agent, cfg):                          # scripted: fails once, then passes
+    def confirmation(agent, cfg, make_env):                # scripted: fails once, then passes
         asked.append(cfg["confirm_starts"])
         ok = verdicts.pop(0)
         return {"passes": ok, "confirmed": ok}
     monkeypatch.setattr(train, "confirmation", confirmation)
-    cfg = train.new_config({"preset": "improved"})
-    first = train.validate(None, cfg)                      # passes its 10 starts, fails the 30 more
+    cfg, make = train.new_config({"preset": "improved"}), train.make_env
+    first = train.validate(None, cfg, make)                # passes its 10 starts, fails the 30 more
     assert asked == [30] and first["passes"] is False and first["confirmed"] is False
-    second = train.validate(None, cfg, best=first)        # would rank above a failed one: confirmed
+    second = train.validate(None, cfg, make, best=first)   # would rank above a failed one: confirmed
     assert len(asked) == 2 and second["passes"] and runs.rank(second) > runs.rank(first)
-    third = train.validate(None, cfg, best=dict(second, score=second["score"] + 1))
+    third = train.validate(None, cfg, make, best=dict(second, score=second["score"] + 1))
     assert len(asked) == 2 and third["passes"] and "confirmed" not in third   # would not be kept
-    unconfirmed = train.validate(None, dict(cfg, confirm_starts=0))
+    unconfirmed = train.validate(None, dict(cfg, confirm_starts=0), make)
     assert len(asked) == 2 and unconfirmed["passes"]                          # no confirmation asked
     assert runs.rank(second) > runs.rank(dict(first, score=99.0))   # fails, however high its score
 
@@ -1002,15 +991,15 @@ def test_confirmation_asks_its_share_of_the_wall_starts(monkeypatch):
 
     def summarise(flights):             # scripted: every Table III start survives, level; one crash at the wall
         summaries.append(len(flights))
-        return {"survived": len(flights) - (len(summaries) % 2 == 0), "mean_abs_roll_deg": 1.0,
-                "mean_abs_pitch_deg": 1.0, "mean_abs_yaw_rate_dps": 5.0}
+        return {"episodes": len(flights), "survived": len(flights) - (len(summaries) % 2 == 0),
+                "mean_abs_roll_deg": 1.0, "mean_abs_pitch_deg": 1.0, "mean_abs_yaw_rate_dps": 5.0}
     monkeypatch.setattr(evaluate, "run_episode", lambda env, controller, seed, options: None)
     monkeypatch.setattr(evaluate, "summarise", summarise)
     cfg = train.new_config({"preset": "improved"})
-    strict = train.confirmation(None, cfg)                                   # 29 of 30 at the wall
+    strict = train.confirmation(None, cfg, train.make_env)                   # 29 of 30 at the wall
     assert summaries == [30, 30] and strict["confirm_wall"] == 29 and not strict["passes"]
     assert cfg["confirm_wall_share"] == 1.0 and train.new_config({})["confirm_wall_share"] == evaluate.WALL_SHARE
-    assert train.confirmation(None, dict(cfg, confirm_wall_share=0.9))["passes"]   # 29 >= 27 of 30
+    assert train.confirmation(None, dict(cfg, confirm_wall_share=0.9), train.make_env)["passes"]   # 29 >= 27 of 30
 
 
 def test_a_run_of_another_train_py_is_refused_on_resume_in_one_line():
@@ -1024,7 +1013,7 @@ def test_confirmation_flies_the_bar_on_test_and_wall_starts_of_its_own_seeds():
     cfg = train.new_config({"preset": "improved", "confirm_starts": 2, "max_steps": 40})
     env = train.make_env(cfg)
     agent = train.make_agent(cfg, env)
-    c = train.confirmation(agent, cfg)
+    c = train.confirmation(agent, cfg, train.make_env)
     seeds = range(train.CONFIRM_SEED, train.CONFIRM_SEED + 2)
     test = [evaluate.run_episode(env, agent.act, s, {"init": "test"}) for s in seeds]
     wall = [evaluate.run_episode(env, agent.act, s, evaluate.start_options("wall", s)) for s in seeds]
@@ -1075,7 +1064,7 @@ def test_evaluate_figures_and_table_agree_with_a_direct_rollout(tmp_path):
 def test_pd_controller_survives_table_III_starts():
     e = QuadEnv()
     for seed in range(3):
-        r = evaluate.run_episode(e, pd.pd_controller(e.dt), 7000 + seed, {"init": "test"})
+        r = evaluate.run_episode(e, evaluate.pd_controller(e.dt), 7000 + seed, {"init": "test"})
         assert r["survived"] and r["mean_abs_roll"] < 5 and r["mean_abs_pitch"] < 5
 
 
@@ -1125,20 +1114,32 @@ def test_wall_scenario_start_is_what_it_says():
 # =================================================================================
 # Runs that lose nothing: signals, kills, resume, damaged folders, bad input
 # =================================================================================
-def interrupt_after(monkeypatch, method, reached):
-    """A real SIGINT to this process as soon as runs.Run.<method> returns with reached(run) true."""
-    original = getattr(runs.Run, method)
+def interrupt_after(monkeypatch, owner, method, reached, signum=signal.SIGINT):
+    """A real signal to this process each time owner.<method> returns with reached(its arguments) true."""
+    original = getattr(owner, method)
 
-    def then_signal(self, *a):
-        original(self, *a)
-        if reached(self):
-            os.kill(os.getpid(), signal.SIGINT)
-    monkeypatch.setattr(runs.Run, method, then_signal)
+    def then_signal(*a):
+        out = original(*a)
+        if reached(*a):
+            os.kill(os.getpid(), signum)
+        return out
+    monkeypatch.setattr(owner, method, then_signal)
 
 
 def interrupt_at_episode(monkeypatch, episode):
-    """A real SIGINT to this process as soon as the run finishes the given episode."""
-    interrupt_after(monkeypatch, "end_episode", lambda run: run.episode == episode)
+    """A real SIGINT to this process as soon as the run logs the given episode."""
+    interrupt_after(monkeypatch, runs.Run, "episode_ended", lambda run, row, v: row["episode"] == episode)
+
+
+def interrupt_at_step(monkeypatch, steps, signum=signal.SIGINT):
+    """A real signal to this process as soon as the environment has flown each decision of steps
+    (counted from the first step of this call on, 1 for the first)."""
+    count, steps = [0], set(steps)
+
+    def counted(env, a):
+        count[0] += 1
+        return count[0] in steps
+    interrupt_after(monkeypatch, quadenv.QuadEnv, "step", counted, signum)
 
 
 def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
@@ -1148,11 +1149,31 @@ def test_sigint_then_resume_writes_the_same_rows_as_an_uninterrupted_run(tmp_pat
     ends = [int(r["steps"]) for r in read_log(ref)]              # the decisions that end an episode
     step = int(np.random.default_rng().integers(ends[0] + 1, ends[-2]))   # a random moment ...
     step += step in ends                                         # ... inside an episode
+    capsys.readouterr()
     with monkeypatch.context() as m:
-        interrupt_after(m, "after_step", lambda run: run.total_steps == step)
+        interrupt_at_step(m, [step])
         assert train.main(args + ["--out", cut]) == 130          # the signal landed mid-run
-    assert f"continue with: python train.py --resume {cut}" in capsys.readouterr().out
-    assert len(read_log(cut)) == sum(e < step for e in ends)     # the episode in flight is not logged
+    said = capsys.readouterr().out.splitlines()
+    asked = [n for n, line in enumerate(said) if line.startswith("SIGINT: stopping once this episode ends")]
+    assert len(asked) == 1 and said[-1].endswith(f"continue with: python train.py --resume {cut}")
+    in_flight = sum(e < step for e in ends) + 1                  # the episode in flight ends, is logged
+    assert len(read_log(cut)) == in_flight == DDPG.load(os.path.join(cut, "checkpoint.npz")).meta["episode"]
+    assert train.main(["--resume", cut]) == 0
+    assert without_wall(read_log(cut)) == without_wall(read_log(ref))
+
+
+def test_sigterm_then_a_second_signal_stops_at_once_and_the_last_checkpoint_stands(tmp_path, monkeypatch, capsys):
+    args = ["--episodes", "10", "--seed", "5", "--checkpoint-every", "3"] + TINY
+    cut, ref = str(tmp_path / "cut"), str(tmp_path / "ref")
+    assert train.main(args + ["--out", ref]) == 0
+    ends = [int(r["steps"]) for r in read_log(ref)]
+    first = ends[3] + 2                                          # inside episode 5, after a checkpoint at 3
+    with monkeypatch.context() as m:
+        interrupt_at_step(m, [first, first + 1], signal.SIGTERM)   # and again, a decision later
+        assert train.main(args + ["--out", cut]) == 143
+    said = capsys.readouterr().out
+    assert "SIGTERM: stopping once this episode ends" in said and "stopped at once: the last checkpoint stands" in said
+    assert DDPG.load(os.path.join(cut, "checkpoint.npz")).meta["episode"] == 3   # as after a SIGKILL
     assert train.main(["--resume", cut]) == 0
     assert without_wall(read_log(cut)) == without_wall(read_log(ref))
 
@@ -1279,16 +1300,28 @@ def test_resume_without_a_checkpoint_gives_one_line(tmp_path, capsys):
     (["--noise-std", "-0.1"], "--noise-std"), (["--episodes", "many"], "--episodes"),
     (["--max-minutes", "-1"], "--max-minutes"), (["--hidden", "64,x"], "--hidden"),
     (["--obs-extras", "prev_action,nope"], "--obs-extras"), (["--seed", "-3"], "--seed"),
-    (["--obs-extras", "flow_velocity,flow"], "give flow before it"),
-    (["--action-weight", "-0.1"], "--action-weight"), (["--eval-world-starts", "-1"], "--eval-world-starts"),
-    (["--hold-weight", "-1"], "--hold-weight"), (["--hold-height-weight", "-1"], "--hold-height-weight"), (["--obs-extras", "flow,flow_position"], "give flow_velocity before it"),
+    (["--obs-extras", "flow"], "--obs-extras: unknown 'flow'"), (["--hover-authority", "0.5"], "--hover-authority"),
+    (["--stop-after", "2"], "--stop-after: needs --eval-every"), (["--action-weight", "1"], "unrecognized"),
     (["--out", os.path.join(HERE, "env.py")], "is a file")])
 def test_bad_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
     out = ["--out", str(tmp_path / "x")] if "--out" not in flags else []
     assert train.main(flags + out) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and words in err[0], err
+    assert len(err) == 1 and words in err[0] and err[0].startswith("train.py: error: "), err
     assert not os.path.exists(tmp_path / "x" / "config.json")
+
+
+@pytest.mark.parametrize("flags, words", [
+    (["--obs-extras", "flow_velocity,flow"], "--obs-extras: flow_velocity reads flow: give flow before it"),
+    (["--obs-extras", "flow,flow_position"], "give flow_velocity before it"), (["--hold-weight", "-1"], "--hold-weight"),
+    (["--preset", "robust", "--residual", "3"], "--residual: must be in [0, 2]"), (["--world", "mars"], "--world"),
+    (["--residual", "0.1"], "--residual: needs --action hover"), (["--world-ramp", "-1"], "--world-ramp"),
+    (["--preset", "robust", "--reward", "commanded"], "--reward: commanded needs --obs-extras with command")])
+def test_bad_real_room_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
+    assert room.main(flags + ["--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0] and err[0].startswith("real_room.train: error: "), err
+    assert not os.path.exists(tmp_path / "x")
 
 
 def test_bad_checkpoints_give_one_line_and_status_2(tmp_path, capsys):
@@ -1366,17 +1399,16 @@ def test_improved_reward_terms_hand_worked():
     assert (size, change) == (pytest.approx(-0.05), pytest.approx(-0.1 * 1.25))
     w = quadenv.IMPROVED_WEIGHTS
     z4, z3 = np.zeros(4), np.zeros(3)
-    paper = quadenv.paper_reward_terms(0.3, 0.4, np.full(14, 3.0), False, 5000.0)
-    terms = quadenv.improved_reward_terms(paper, False, 50.0, np.array([0.0, 0.0, 1.0]),
-                                          np.array([0.0, 0.0, 0.5]), z4, z4)
+    paper = quadenv.paper_reward_terms(0.3, 0.4, np.full(14, 3.0), False, 50.0)
+    terms = quadenv.improved_reward_terms(paper, np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.5]), z4, z4)
     assert terms["alive"] == w["alive"]
     assert terms["orientation"] == pytest.approx(-0.5 * w["orientation"])       # x eq. (7)
     assert terms["ranges"] == pytest.approx(14 * w["ranges"])                   # x eq. (8)
     assert terms["collision"] == 0.0
     assert terms["yaw_rate"] == pytest.approx(-0.25 * w["yaw_rate"])
     assert terms["linear_velocity"] == pytest.approx(-w["linear_velocity"])
-    crash = quadenv.improved_reward_terms(quadenv.paper_reward_terms(0, 0, np.full(14, 0.5), True, 5000.0),
-                                          True, 50.0, z3, z3, z4, z4)
+    crash = quadenv.improved_reward_terms(quadenv.paper_reward_terms(0, 0, np.full(14, 0.5), True, 50.0),
+                                          z3, z3, z4, z4)
     assert crash["collision"] == -50.0 and crash["ranges"] == pytest.approx(-14 * 14 * w["ranges"])
 
 
@@ -1420,21 +1452,6 @@ def test_hover_authority_widens_the_commands_around_hover():
         QuadEnv(hover_authority=0.5)
 
 
-def test_episode_state_round_trip_continues_identically():
-    e = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
-    e.reset(seed=4)
-    rng = np.random.default_rng(0)
-    for _ in range(30):
-        e.step(rng.uniform(-1, 1, 4))
-    state = json.loads(json.dumps(e.get_state()))       # it survives a JSON round trip
-    actions = rng.uniform(-1, 1, (30, 4))
-    first = [e.step(a)[0] for a in actions]
-    f = QuadEnv(reward="improved", action="hover", action_repeat=2, obs_extras=["range_delta"])
-    f.reset(seed=99)
-    f.set_state(state)
-    assert all(np.array_equal(x, f.step(a)[0]) for x, a in zip(first, actions))
-
-
 def test_shipped_model_loads_and_flies_table_III_starts():
     assert os.path.getsize(evaluate.PRETRAINED) < 1_000_000
     agent = dd.DDPG.load(evaluate.PRETRAINED)
@@ -1453,9 +1470,9 @@ def test_shipped_models_are_their_presets_and_the_robust_outflies_the_improved_i
     commanded = dd.DDPG.load(commanded_eval.SHIPPED)
     for policy, given in ((agent, {"preset": "robust"}), (improved, {"reward": "improved"}),
                           (commanded, {"preset": "commanded"})):
-        made_by = train.new_config(dict(given, seed=0))      # python train.py --preset robust --seed 0
-        assert {k: policy.meta["config"][k] for k in train.SETTINGS} == {k: made_by[k] for k in train.SETTINGS}
-    assert evaluate.make_env(**agent.env_kwargs).world is None      # kwargs: the paper's room
+        made_by = train.new_config(dict(given, seed=0), room.PLUG)   # python -m real_room.train --preset robust --seed 0
+        assert {k: policy.meta["config"][k] for k in room.PAPER} == {k: made_by[k] for k in room.PAPER}
+    assert make(**agent.env_kwargs).world is None      # kwargs: the paper's room
     survived = {}
     for name, policy in (("robust", agent), ("improved", improved)):
         e = varied({"wind": 4.0}, **policy.env_kwargs)
@@ -1488,7 +1505,7 @@ def test_gymnasium_ids_build_the_paper_mdp_and_the_improved_and_robust_presets()
                                        ("QuadRoomImproved-v0", "improved", 2, 47),
                                        ("QuadRoomRobust-v0", "robust", 2, 70)):
         e = gymnasium.make(env_id)
-        trained = train.make_env(train.new_config({"preset": preset}))   # what train.py flies
+        trained = room.make_env(train.new_config({"preset": preset}, room.PLUG))   # what it trains in
         assert e.unwrapped.quad.kwargs() == trained.kwargs()
         ranges = lambda quad: quad.world and (quad.world.ranges, quad.world.hold)   # the robust one:
         assert ranges(e.unwrapped.quad) == ranges(trained)                       # its full ranges, hold
@@ -1513,7 +1530,7 @@ def test_gymnasium_adapter_passes_check_env():
         first = e.reset(seed=11)[0]
         assert np.array_equal(first, e.reset(seed=11)[0])
         assert not np.array_equal(first, e.reset(seed=12)[0])
-        assert np.array_equal(first, train.make_env(train.PRESETS[preset]).reset(seed=11)[0])
+        assert np.array_equal(first, room.make_env(room.PRESETS[preset]).reset(seed=11)[0])
         assert np.array_equal(first, made.reset(seed=11)[0])
 
 
@@ -1659,10 +1676,10 @@ def test_gymnasium_sync_vector_env_seeds_each_copy_and_autoresets():
     gymnasium = pytest.importorskip("gymnasium", reason="gymnasium not installed (optional)")
     from class_kit import gymnasium_env
     for env_id, preset in gymnasium_env.IDS.items():
-        k = train.PRESETS[preset]["action_repeat"]
+        k = room.PRESETS[preset]["action_repeat"]
         n = 3                                          # decisions per episode: max_steps = n k
         v = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make(env_id, max_steps=n * k)] * 2)
-        refs = [train.make_env(dict(train.PRESETS[preset], max_steps=n * k)) for _ in range(2)]
+        refs = [room.make_env(dict(room.PRESETS[preset], max_steps=n * k)) for _ in range(2)]
         obs, _ = v.reset(seed=[21, 22])
         assert obs.shape == (2, refs[0].obs_dim) and obs.dtype == np.float64
         assert np.array_equal(obs, [r.reset(seed=s)[0] for r, s in zip(refs, (21, 22))])
@@ -1918,39 +1935,42 @@ def test_gusts_are_an_ornstein_uhlenbeck_wind_that_keeps_its_rms_and_turns():
     assert np.ptp(np.unwrap(headings)) > math.pi / 2       # the gusts change direction
 
 
-def test_episode_state_round_trip_with_every_variation():
-    def make():
-        return varied(FULL_WORLD, reward="improved", action="hover", action_repeat=2,
-                      obs_extras=["prev_action", "range_delta"])
-    e, rng = make(), np.random.default_rng(0)
-    e.reset(seed=6)
-    for _ in range(30):
-        e.step(rng.uniform(-1, 1, 4))
-    state = json.loads(json.dumps(e.get_state()))
-    actions = rng.uniform(-1, 1, (40, 4))
-    first = [e.step(a)[0] for a in actions]
-    f = make()
-    f.reset(seed=99)
-    f.set_state(state)
-    assert all(np.array_equal(x, f.step(a)[0]) for x, a in zip(first, actions))
+@pytest.mark.parametrize("kind", ["improved", "every variation", "robust", "commanded"])
+def test_an_episode_depends_only_on_the_generator_at_its_reset(kind):
+    """The parts keep state only within an episode (what lets a checkpoint be an episode's end): a
+    new environment handed the generator as it stood at a reset flies that episode as the old one."""
+    make_one = {"improved": lambda: train.make_env(train.IMPROVED),
+                "every variation": lambda: varied(FULL_WORLD, reward="improved", action="hover", action_repeat=2,
+                                                  obs_extras=["prev_action", "range_delta"]),
+                "robust": lambda: room.make_env(room.ROBUST), "commanded": lambda: commanded_env(world={"pillars": 2})}[kind]
+    old, rng = make_one(), np.random.default_rng(0)
+    old.reset(seed=5)
+    for _ in range(60):                                   # an episode before, with its memories
+        if any(old.step(rng.uniform(-0.3, 0.3, old.act_dim))[2:4]):
+            break
+    at_reset, actions = copy.deepcopy(old.np_random.bit_generator.state), rng.uniform(-0.3, 0.3, (80, old.act_dim))
+    flown = [old.reset()[0]] + [old.step(a)[0] for a in actions]
+    new = make_one()
+    new.np_random = runs.generator(at_reset)
+    assert all(np.array_equal(x, y) for x, y in zip(flown, [new.reset()[0]] + [new.step(a)[0] for a in actions]))
 
 
 def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its_preset():
-    robust = train.new_config(train.parse_args(["--preset", "robust"])[1])
+    robust = train.new_config(train.parse_args(["--preset", "robust"], room.PLUG)[1], room.PLUG)
     assert robust["world"] == "real-room" and robust["reward"] == "improved"
-    changed = {k for k, v in robust.items() if train.IMPROVED.get(k) != v}
+    changed = {k for k, v in robust.items() if room.IMPROVED.get(k) != v}
     assert changed == {"world", "world_ramp", "hover_authority", "obs_extras", "actor_lr", "critic_lr",
                        "batch_size", "preset", "noise_switch", "stop_after", "confirm_wall_share",
                        "hold_weight", "residual", "episodes"}
-    assert train.make_env(robust).world.hold == 0.1 and robust["noise_switch"] == 750
-    assert isinstance(train.make_env(robust), residual.ResidualEnv) and robust["residual"] == 0.15
+    assert room.make_env(robust).world.hold == 0.1 and robust["noise_switch"] == 750
+    assert isinstance(room.make_env(robust), residual.ResidualEnv) and robust["residual"] == 0.15
     assert "range_rate" in robust["obs_extras"] and robust["hover_authority"] > quadenv.HOVER_AUTHORITY
     by_reward = train.new_config(train.parse_args(["--reward", "improved"])[1])
     by_preset = train.new_config(train.parse_args(["--preset", "improved"])[1])
     assert by_reward == by_preset and by_reward["preset"] == "improved"
     mixed = train.new_config(train.parse_args(["--preset", "improved", "--reward", "paper"])[1])
     assert mixed["reward"] == "paper" and mixed["action"] == "hover"
-    assert train.default_out({"preset": "robust", "seed": 2}) == os.path.join("runs", "robust-seed2")
+    assert train.default_out({"preset": "robust", "seed": 2}, plug=room.PLUG) == os.path.join("runs", "robust-seed2")
     assert train.default_out({"reward": "improved"}) == os.path.join("runs", "improved-seed0")
 
 
@@ -1966,7 +1986,7 @@ def test_stress_table_flies_every_condition_and_agrees_with_a_direct_flight(tmp_
     assert list(cells) == list(stress.STRESS) and all(c in text for c in stress.STRESS)
     assert {"improved", "pd", "random"} <= set(cells["nominal"]) and (tmp_path / "stress.png").exists()
     e = varied(stress.STRESS["mass +20 %"], max_steps=40)     # one cell again, by hand
-    direct = [evaluate.run_episode(e, pd.pd_controller(0.01), stress.STRESS_SEEDS, {"init": "test"})]
+    direct = [evaluate.run_episode(e, evaluate.pd_controller(0.01), stress.STRESS_SEEDS, {"init": "test"})]
     cell = cells["mass +20 %"]["pd"]
     assert cell["survived"] == sum(r["survived"] for r in direct) and cell["flights"] == 1
     assert cell["speed"] == pytest.approx(np.mean([r["mean_speed"] for r in direct]))
@@ -1994,18 +2014,12 @@ def test_world_curriculum_scales_every_range_toward_nominal():
 
 
 def test_a_robust_run_widens_its_world_episode_by_episode():
-    cfg = train.new_config({"preset": "robust", "world_ramp": 4})
-    env = train.make_env(cfg)
-
-    class Run:                       # just what start_episode reads
-        rngs = {"start": np.random.default_rng(0)}
-        begin_episode = staticmethod(lambda info: None)
-    run = Run()
+    cfg = train.new_config({"preset": "robust", "world_ramp": 4}, room.PLUG)
+    env, rng = room.make_env(cfg), np.random.default_rng(0)
     for episode, strength in ((0, 0.0), (2, 0.5), (4, 1.0), (9, 1.0)):
-        run.episode = episode
-        train.start_episode(cfg, env, run)
+        train.start_episode(cfg, env, episode, rng, room.PLUG)
         assert env.world.ranges == quadworld.scale_world(quadworld.WORLDS["real-room"], strength)
-    assert train.make_env(cfg, world="nominal").world is None        # validation's: the paper's room
+    assert room.make_env(cfg, nominal=True).world is None        # validation's: the paper's room
 
 
 # =================================================================================
@@ -2054,8 +2068,8 @@ def test_an_interrupted_experiment_continues_to_the_results_of_an_uninterrupted_
 def synthetic_results(tmp_path):
     """A results folder of three files whose cells are worked out by hand in the tests below."""
     seed = {"seed": 0, "episodes": 3, "steps": 90, "wall_minutes": 0.5, "validations": [
-        {"episode": e, "steps": 30 * e, "wall": 10.0 * e, "score": 0.0, "survived": e, "n": 10,
-         "paper_return": 100.0 * e} for e in (1, 2, 3)]}
+        {"episode": e, "steps": 30 * e, "wall": 10.0 * e, "score": 0.0, "survived": e, "episodes": 10,
+         "mean_paper_return": 100.0 * e} for e in (1, 2, 3)]}
     flown = lambda survived, roll, yaw: {"episodes": 10, "survived": survived, "mean_abs_roll_deg": roll,
                                          "mean_abs_pitch_deg": 1.0, "mean_abs_yaw_rate_dps": yaw,
                                          "mean_paper_return": 1000.0, "mean_speed": 0.5, "mean_time_s": 20.0}
@@ -2260,8 +2274,11 @@ def test_the_top_level_is_the_paper_and_imports_run_one_way():
     graph = {m: project_imports(f, modules) for m, f in modules.items()}
     # the paper and its fix read on their own: env.py and ddpg_numpy.py import no project file
     assert graph["env"] == set() and graph["ddpg_numpy"] == set()
-    assert graph["runs"] == {"ddpg_numpy", "env"} and graph["figures"] == {"env"}   # env: in plot_training
-    assert all(not m.startswith(("tools", "class_kit")) for m in graph["train"] | graph["evaluate"])
+    assert graph["runs"] == {"ddpg_numpy"} and graph["figures"] == {"env", "runs"}
+    # the core imports no folder, inside functions neither: what goes past the paper plugs in
+    core = {m for m in graph if "." not in m}
+    assert core == {"ddpg_numpy", "env", "evaluate", "figures", "runs", "train"}
+    assert all(graph[m] <= core for m in core), {m: graph[m] - core for m in core if graph[m] - core}
     order, seen = [], {}                              # a depth-first walk finds any cycle
     def visit(m, path):
         assert seen.get(m) != "open", "import cycle: " + " -> ".join(path + [m])
@@ -2548,7 +2565,7 @@ def every_block_export(folder):
     if shutil.which("cc") is None:
         return None
     from tools import export
-    e = evaluate.make_env(reward="improved", action="hover", action_repeat=2, obs_extras=EVERY_BLOCK)
+    e = make(reward="improved", action="hover", action_repeat=2, obs_extras=EVERY_BLOCK)
     agent = DDPG(e.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0, obs_scale=e.obs_scale())
     agent.env_kwargs = e.kwargs()
     agent.save(str(folder / "every.npz"))
@@ -2556,7 +2573,7 @@ def every_block_export(folder):
     jobs = [start_compile(c_sources(export.write_export(agent, e, str(folder / "every.npz"), str(folder / "c"))),
                           folder / "lib.so")]
     for extras in (["flow", "flow_climb"], ["range_delta"]):          # what each block reads, alone
-        alone = evaluate.make_env(reward="improved", action="hover", obs_extras=extras)
+        alone = make(reward="improved", action="hover", obs_extras=extras)
         alone_agent = DDPG(alone.obs_dim, 4, seed=0, buffer_size=10, actor_out="tanh", act_low=-1.0)
         alone_agent.env_kwargs = alone.kwargs()
         alone_agent.save(str(folder / "alone.npz"))
@@ -2787,7 +2804,7 @@ def test_flow_is_velocity_over_height_plus_the_rotation_by_hand():
 
 def test_the_hold_keeps_off_a_wall_its_rangefinders_see_and_without_its_push_does_not(monkeypatch):
     from real_room import stress
-    e, x = evaluate.make_env(**stress.HOLD_ENV), {}
+    e, x = make(**stress.HOLD_ENV), {}
     for gain in (0.0, pd.HOLD_PD["wall_gain"]):            # still, 1.2 m from the +x wall's ray
         monkeypatch.setitem(pd.HOLD_PD, "wall_gain", gain)
         obs, info = e.reset(seed=0, options={"pos": [3.2, 0.0, 3.0], **STILL, "quat": LEVEL})
@@ -2801,7 +2818,7 @@ def test_the_hold_keeps_off_a_wall_its_rangefinders_see_and_without_its_push_doe
 
 def test_the_hold_flies_back_to_its_start_by_the_flow_deck_alone():
     from real_room import stress
-    e = evaluate.make_env(**stress.HOLD_ENV)
+    e = make(**stress.HOLD_ENV)
     obs, info = e.reset(seed=0, options={"pos": [0.0, 0.0, 2.0], "vel": [0.6, -0.4, 0.0],
                                          "angvel": [0, 0, 0], "quat": quat_from_euler(0, 0, 0.7)})
     start, act, farthest = info["pos"], pd.hold_pd(e), 0.0
@@ -2817,11 +2834,11 @@ RESIDUAL_EXTRAS = ["prev_action", "range_delta", "range_rate", "flow", *pd.HOLD_
 
 
 def residual_env(scale=0.5, obs_extras=RESIDUAL_EXTRAS, **kw):
-    return evaluate.make_env(action="hover", action_repeat=2, obs_extras=obs_extras, residual=scale, **kw)
+    return make(action="hover", action_repeat=2, obs_extras=obs_extras, residual=scale, **kw)
 
 
 def test_a_residual_of_zero_flies_as_hold_pd_does_and_a_residual_adds_scale_times_a_to_u():
-    e, alone = residual_env(0.5), evaluate.make_env(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS)
+    e, alone = residual_env(0.5), make(action="hover", action_repeat=2, obs_extras=RESIDUAL_EXTRAS)
     assert isinstance(e, residual.ResidualEnv) and e.kwargs() == dict(alone.kwargs(), residual=0.5)
     assert list(e.action_space.low) == [-1] * 4 and e.obs_dim == alone.obs_dim and e.dt == alone.dt == 0.02
     start = {"pos": [1.0, -0.5, 2.5], "vel": [0.5, 0.2, 0.0], "angvel": [0, 0, 0.3], "quat": LEVEL}
@@ -2842,7 +2859,7 @@ def test_a_residual_of_zero_flies_as_hold_pd_does_and_a_residual_adds_scale_time
 
 def test_the_hold_leaves_out_the_decks_stale_velocity_and_way_while_it_is_blind():
     from real_room import stress
-    e = evaluate.make_env(**stress.HOLD_ENV)
+    e = make(**stress.HOLD_ENV)
     at = pd.flow_valid_at(e)
     for z, valid in ((2.0, 1.0), (4.5, 0.0)):                        # the ranger reads up to 4 m
         obs, _ = e.reset(seed=0, options={"pos": [0.0, 0.0, z], **STILL, "quat": LEVEL})
@@ -2859,35 +2876,23 @@ def test_the_hold_leaves_out_the_decks_stale_velocity_and_way_while_it_is_blind(
     assert not np.array_equal(pd.hold_pd(e)(obs), pd.hold_pd(e)(seeing))
 
 
-def test_a_residual_episode_saved_mid_flight_continues_bit_for_bit_after_restoring():
-    e, rng = residual_env(0.3), np.random.default_rng(0)
-    e.reset(seed=2)
-    for _ in range(40):
-        e.step(rng.uniform(-1, 1, 4))
-    state, actions = json.loads(json.dumps(e.get_state())), rng.uniform(-1, 1, (60, 4))
-    straight = [e.step(a)[0] for a in actions]
-    other = residual_env(0.3)
-    other.reset(seed=99)
-    other.step(np.ones(4))                                 # its PD's memory now differs
-    other.set_state(state)
-    assert all(np.array_equal(other.step(a)[0], s) for a, s in zip(actions, straight))
-
-
 def test_a_residual_run_trains_and_resumes(tmp_path):
-    out, flags = str(tmp_path / "r"), ["--preset", "robust", "--warmup", "0", "--eval-every", "0"] + TINY
-    assert train.main(["--episodes", "2", "--out", out] + flags) == 0
-    assert train.main(["--resume", out, "--episodes", "3"]) == 0
-    assert len(read_log(out)) == 3
-    assert dd.DDPG.load(os.path.join(out, "checkpoint.npz")).env_kwargs["residual"] == train.ROBUST["residual"]
+    out, whole = str(tmp_path / "r"), str(tmp_path / "whole")
+    flags = ["--preset", "robust", "--warmup", "0", "--eval-every", "0", "--world-ramp", "2"] + TINY
+    assert room.main(["--episodes", "2", "--out", out] + flags) == 0
+    assert room.main(["--resume", out, "--episodes", "4"]) == 0
+    assert room.main(["--episodes", "4", "--out", whole] + flags) == 0           # never stopped
+    assert without_wall(read_log(out)) == without_wall(read_log(whole))
+    assert dd.DDPG.load(os.path.join(out, "checkpoint.npz")).env_kwargs["residual"] == room.ROBUST["residual"]
 
 
 def test_a_residual_on_an_environment_hold_pd_cannot_fly_is_refused_in_one_line(tmp_path, capsys):
     with pytest.raises(ValueError, match="needs --action hover"):
-        evaluate.make_env(action="hover", obs_extras=["prev_action", "flow", "flow_velocity"], residual=0.5)
+        make(action="hover", obs_extras=["prev_action", "flow", "flow_velocity"], residual=0.5)
     with pytest.raises(ValueError, match="needs --action hover"):
-        evaluate.make_env(obs_extras=RESIDUAL_EXTRAS, residual=0.5)   # rotor commands, not u
-    assert train.main(["--preset", "robust", "--obs-extras", "prev_action,range_delta", "--out",
-                       str(tmp_path / "run")]) == 2
+        make(obs_extras=RESIDUAL_EXTRAS, residual=0.5)   # rotor commands, not u
+    assert room.main(["--preset", "robust", "--obs-extras", "prev_action,range_delta", "--out",
+                      str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "argument --residual: needs" in err and not (tmp_path / "run").exists()
 
@@ -2901,8 +2906,8 @@ def test_flow_velocity_solves_the_flow_reading_for_the_velocity_by_hand():
 
 def test_the_flow_velocity_block_is_the_flow_block_solved_for_v_low_passed_and_held_while_blind():
     with pytest.raises(ValueError, match="give flow before it"):
-        evaluate.make_env(obs_extras=["flow_velocity", "flow"])
-    e = evaluate.make_env(obs_extras=["flow", "flow_velocity"])
+        make(obs_extras=["flow_velocity", "flow"])
+    e = make(obs_extras=["flow", "flow_velocity"])
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0.0, 0.0], "angvel": [0, 0, 0]})
     keep, before = math.exp(-e.dt / sensors.RANGE_RATE_TIME), [0.0, 0.0]
     for _ in range(5):                                   # block = keep block' + (1 - keep) v(flow block)
@@ -2924,8 +2929,8 @@ def test_flow_position_turns_the_body_velocity_into_the_world_and_back_to_the_he
 
 def test_the_flow_position_block_integrates_the_flow_velocity_block_and_only_leaks_while_blind():
     with pytest.raises(ValueError, match="give flow_velocity before it"):
-        evaluate.make_env(obs_extras=["flow", "flow_position"])
-    e = evaluate.make_env(obs_extras=["flow", "flow_velocity", "flow_position"])
+        make(obs_extras=["flow", "flow_position"])
+    e = make(obs_extras=["flow", "flow_velocity", "flow_position"])
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0.3, 0.0], "angvel": [0, 0, 0.2]})
     keep, pos = math.exp(-e.dt / sensors.HOLD_TIME), [0.0, 0.0]
     for _ in range(6):                       # world pos = keep pos' + dt R v(flow_velocity block)
@@ -2942,8 +2947,8 @@ def test_the_flow_position_block_integrates_the_flow_velocity_block_and_only_lea
 
 def test_the_flow_climb_block_is_the_decks_height_above_the_floor_less_its_first_and_held_while_blind():
     with pytest.raises(ValueError, match="give flow before it"):
-        evaluate.make_env(obs_extras=["flow_climb"])
-    e = evaluate.make_env(obs_extras=["flow", "flow_climb"])
+        make(obs_extras=["flow_climb"])
+    e = make(obs_extras=["flow", "flow_climb"])
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0, 0, 0.5], "angvel": [0.3, 0, 0]})
     first = obs[-3] * obs[8]                           # its first reading's height, made vertical by R_22
     for _ in range(8):
@@ -2964,7 +2969,7 @@ def test_body_rate_is_the_turn_between_two_attitudes_in_the_body_frame_by_hand()
 
 
 def test_the_flow_velocity_block_finds_a_known_gyro_bias_and_leaves_it_out():
-    e = evaluate.make_env(obs_extras=["flow", "flow_velocity"], world=quadworld.World({"noise": 1.0}))
+    e = make(obs_extras=["flow", "flow_velocity"], world=quadworld.World({"noise": 1.0}))
     obs, _ = e.reset(seed=0, options={"pos": [0, 0, 2.0], "vel": [0.5, 0, 0], "angvel": [0, 0, 0]})
     bias = [0.05, -0.03, 0.02]                           # rad/s, each gyro axis reads this much too high
     e.world.episode["gyro_bias"], e.world.episode["acc_bias"] = np.array(bias), np.zeros(3)
@@ -2991,25 +2996,24 @@ def test_hold_weight_adds_a_capped_hold_term_to_the_improved_reward_by_hand():
         e.reset(seed=0, options={"pos": [1.0, 2.0, 3.0]})
         return e
     base, held = env(), env(0.1)
-    paper, z = quadenv.paper_reward_terms(0.0, 0.0, np.full(14, 3.0), False, 5000.0), [0.0] * 4
-    near = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
-    far = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([4.0, 2.0, 3.0]))
-    assert near["hold"] == pytest.approx(-0.1 * 0.25) and far["hold"] == pytest.approx(-0.1 * 4.0)   # 0.5 m; 3 m, capped
-    plain = base.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.0]))
-    assert "hold" not in plain and {k: x for k, x in near.items() if k != "hold"} == plain
-    assert held.reward_term_names() == base.reward_term_names() + ["hold"]
-    up = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.3, 2.4, 3.2]))
-    assert up["hold"] == pytest.approx(-0.1 * 0.25 - 0.1 * 0.04)       # 0.5 m over the floor, 0.2 m up
-    low = held.reward_terms(paper, False, [0, 0, 0], [0, 0, 0], z, z, np.array([1.0, 2.0, 0.5]))
-    assert low["hold"] == pytest.approx(-0.1 * 4.0)                     # 2.5 m down, capped
-    with pytest.raises(ValueError, match="hold_weight must be >= 0"):
+    hold = lambda pos: held.world.reward_terms(np.array(pos))["hold"]       # measured from the start
+    assert hold([1.3, 2.4, 3.0]) == pytest.approx(-0.1 * 0.25) and hold([4.0, 2.0, 3.0]) == pytest.approx(-0.1 * 4.0)
+    assert hold([1.3, 2.4, 3.2]) == pytest.approx(-0.1 * 0.25 - 0.1 * 0.04)   # 0.5 m over the floor, 0.2 m up
+    assert hold([1.0, 2.0, 0.5]) == pytest.approx(-0.1 * 4.0)                 # 2.5 m down, capped
+    assert base.world.reward_terms(np.zeros(3)) == {}                         # no hold weight, no term
+    u = np.array([0.3, 0.0, 0.0, 0.1])
+    (_, r, _, _, mine), (_, _, _, _, plain) = held.step(u), base.step(u)
+    assert list(mine["reward_terms"]) == list(plain["reward_terms"]) + ["hold"]
+    assert mine["reward_terms"]["hold"] == hold(mine["pos"]) < 0 and r == sum(mine["reward_terms"].values())
+    assert {k: x for k, x in mine["reward_terms"].items() if k != "hold"} == plain["reward_terms"]
+    with pytest.raises(ValueError, match="hold_weight: must be >= 0"):
         quadworld.World({}, -0.1)
 
 
 def test_export_refuses_a_memory_input_it_has_no_c_for_in_one_line(tmp_path, capsys, monkeypatch):
     from tools import export
     monkeypatch.delitem(export.MEMORY_BLOCKS, "flow_velocity")     # as if it had no C version
-    e = evaluate.make_env(obs_extras=["flow", "flow_velocity"])
+    e = make(obs_extras=["flow", "flow_velocity"])
     agent = DDPG(e.obs_dim, e.act_dim, hidden=[4])
     agent.env_kwargs = e.kwargs()
     agent.save(str(tmp_path / "fv.npz"))
@@ -3170,7 +3174,7 @@ def start_c_commanded(folder):
     without a C compiler."""
     if shutil.which("cc") is None:
         return None
-    exports, preset = {}, train.COMMANDED["obs_extras"]
+    exports, preset = {}, room.COMMANDED["obs_extras"]
     for residual, extras in ((0.5, preset), (0.0, "prev_action,range_delta," + preset)):
         e = commanded_env(residual=residual, obs_extras=extras)
         (folder / str(residual)).mkdir()
@@ -3311,23 +3315,6 @@ def test_walls_move_with_the_room_and_leaving_it_is_a_crash():
     assert not e.step(np.full(4, quadenv.HOVER_COMMAND))[2]
 
 
-def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_after_a_resume():
-    def make():
-        return train.make_env(dict(train.ROBUST, residual=0.0))   # the robust preset's inputs, world and hold
-    e, rng = make(), np.random.default_rng(1)
-    e.reset(seed=7)
-    for _ in range(20):
-        e.step(rng.uniform(-0.3, 0.3, 4))
-    state = json.loads(json.dumps(e.get_state()))        # walls, pillars, flow and rates in flight
-    actions = rng.uniform(-0.3, 0.3, (30, 4))
-    first = [e.step(a)[:2] for a in actions]
-    f = make()
-    f.reset(seed=99)
-    f.set_state(state)
-    assert f.half_width == e.half_width and f.world.episode["pillars"] == e.world.episode["pillars"]
-    again = [f.step(a)[:2] for a in actions]               # observations and rewards (hold's start)
-    assert all(np.array_equal(x, y) and r == q for (x, r), (y, q) in zip(first, again))
-
 
 
 # =================================================================================
@@ -3335,9 +3322,9 @@ def test_an_episode_in_a_real_room_with_the_flow_deck_continues_identically_afte
 # =================================================================================
 def commanded_env(world=None, **changes):
     """The commanded preset's environment (real_room/commanded.py), in a world of these ranges."""
-    cfg = dict(train.COMMANDED, **changes)
-    return train.make_env(cfg, world="nominal") if world is None else evaluate.make_env(
-        **train.make_env(cfg, world="nominal").kwargs(), world=quadworld.World(world))
+    cfg = dict(room.COMMANDED, **changes)
+    return room.make_env(cfg, nominal=True) if world is None else make(
+        **room.make_env(cfg, nominal=True).kwargs(), world=quadworld.World(world))
 
 
 @pytest.mark.parametrize("command, words", [([float("nan"), 0, 0], "finite"), ([1.0, 0.0], "3 finite"),
@@ -3453,20 +3440,6 @@ def test_a_commanded_residual_of_zero_action_flies_as_the_filter_does():
     assert corrected.setpoint(a).tolist() == corrected.setpoint(np.zeros(3)).tolist() == [0.0, 0.0, 0.0]
 
 
-def test_a_commanded_episode_saved_mid_flight_continues_bit_for_bit(tmp_path):
-    e, rng = commanded_env(world={"pillars": 2}), np.random.default_rng(3)
-    e.reset(seed=5)                                                     # a training pilot's episode
-    for _ in range(60):
-        e.step(rng.uniform(-0.2, 0.2, 3))
-    state, actions = json.loads(json.dumps(e.get_state())), rng.uniform(-0.2, 0.2, (80, 3))
-    straight = [e.step(a)[:2] for a in actions]
-    other = commanded_env(world={"pillars": 2})
-    other.reset(seed=9)
-    other.step(np.ones(3))
-    other.set_state(state)
-    assert all(np.array_equal(o, s) and r == q for (o, r), (s, q) in zip([other.step(a)[:2] for a in actions], straight))
-
-
 def test_a_pilot_can_pin_a_pillar_and_the_world_draws_the_rest():
     e = commanded_env(world={"pillars": 3, "pillar_radius": 0.2})
     e.world.pinned = [[2.0, -1.0]]
@@ -3477,13 +3450,15 @@ def test_a_pilot_can_pin_a_pillar_and_the_world_draws_the_rest():
 
 
 def test_a_commanded_run_trains_validates_and_resumes(tmp_path):
-    out, flags = str(tmp_path / "c"), ["--preset", "commanded", "--warmup", "0", "--eval-every", "2",
-                                       "--eval-starts", "1"] + TINY
-    assert train.main(["--episodes", "2", "--out", out] + flags) == 0
-    assert train.main(["--resume", out, "--episodes", "3"]) == 0
+    out, whole = str(tmp_path / "c"), str(tmp_path / "whole")
+    flags = ["--preset", "commanded", "--warmup", "0", "--eval-every", "2", "--eval-starts", "1"] + TINY
+    assert room.main(["--episodes", "2", "--out", out] + flags) == 0
+    assert room.main(["--resume", out, "--episodes", "3"]) == 0
+    assert room.main(["--episodes", "3", "--out", whole] + flags) == 0          # never stopped
+    assert without_wall(read_log(out)) == without_wall(read_log(whole))
     agent = dd.DDPG.load(os.path.join(out, "checkpoint.npz"))
-    assert agent.act_dim == 3 and agent.env_kwargs["reward"] == "commanded" and len(read_log(out)) == 3
-    assert isinstance(evaluate.make_env(**agent.env_kwargs), evaluate.CommandedEnv)
+    assert agent.act_dim == 3 and agent.env_kwargs["reward"] == "commanded"
+    assert isinstance(make(**agent.env_kwargs), CommandedEnv)
 
 
 def test_each_commanded_row_starts_where_it_says_and_commands_what_it_says():

@@ -1,29 +1,29 @@
 """Train DDPG on the quadrotor room: python train.py --episodes 2000 (the paper's settings).
 
 Reading order: SETTINGS (the paper's numbers and the improved preset, side by side), then
-train(), the loop of III.B. The run folder's machinery (config, log, checkpoints, resume,
-signals, progress) lives in runs.py; train() calls it by name.
-Ctrl-C keeps what was learned: python train.py --resume DIR continues bit for bit.
+train(), the loop of III.B, which owns its counters; validation, the pass to the bar; then the
+command line. The run folder (its log, checkpoints at episode ends, Ctrl-C) is runs.py's.
+Ctrl-C lets the episode in flight end and keeps what was learned: python train.py --resume DIR
+continues bit for bit. What goes past the paper plugs in through main()'s `plug` (CORE below):
+real_room/train.py hands in its settings, presets, environments and validation.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
+import math
 import os
+import signal
 import sys
+import time
 
 import numpy as np
 
-import ddpg_numpy as dd
+import runs
 
 if __name__ == "__main__":
-    runs.import_mujoco_or_exit("train.py")      # a bad MUJOCO_GL: one line, before any work
-import env as quadenv
-import evaluate
-from controllers import pd               # --residual's hand-written hold
-from real_room import sensors            # the robust preset's extra inputs
-from real_room import world as quadworld  # the robust preset's world that varies
-
-EXTRAS = quadenv.OBS_EXTRAS + sensors.NAMES   # every --obs-extras block: env.py's, then the real room's
+    runs.start("train.py")      # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import ddpg_numpy as dd  # noqa: E402
+import env as quadenv  # noqa: E402
+import evaluate  # noqa: E402
+import figures  # noqa: E402
 
 # ---- every setting of a run: name: (paper, improved, help). The paper column is the
 # paper's MDP and agent (IV.A, IV.B, Table I, the authors' code); the improved column goes
@@ -40,16 +40,8 @@ SETTINGS = {
     "action": ("rotor", "hover", "rotor: commands in [0, 1] (IV.A); hover: u in [-1, 1] around 0.34"),
     "hover_authority": (quadenv.HOVER_AUTHORITY, quadenv.HOVER_AUTHORITY,
                         "action hover: rotor = 0.34 + authority u"),
-    "hold_weight": (0.0, 0.0, "reward improved: the weight of its hold term, min(|p - p_start|^2, 4 m^2) "
-                              "over the floor and min((z - z_start)^2, 4 m^2) in height, per decision (0: none)"),
-    "obs_extras": ("", "prev_action,range_delta",
-                   f"memory after the 29 inputs, from {','.join(EXTRAS)}"),
-    "residual": (0.0, 0.0, "the agent's action corrects a hand-written controller by up to this much: "
-                           "of u on each rotor, on the flow deck's hold (controllers/pd.py: HoldPD); with reward "
-                           "commanded, m/s on the rule-based filter's setpoint (controllers/prevention.py); 0: the "
-                           "agent flies alone"),
-    "world": ("nominal", "nominal", "the drone, air and room each episode is drawn from "
-                                    "(real_room/world.py: WORLDS): nominal (the paper's) or real-room"),
+    "obs_extras": ("", "prev_action,range_delta", "memory after the 29 inputs, a comma list of "
+                                                  + ", ".join(quadenv.OBS_EXTRAS)),
     # the agent, Table I, Fig. 4, 5
     "actor_out": ("clip", "tanh", "actor output: clip (linear, clipped: Fig. 4), tanh or sigmoid"),
     "hidden": (",".join(map(str, dd.HIDDEN)),) * 2 + ("hidden layer sizes (Table I)",),
@@ -67,7 +59,6 @@ SETTINGS = {
     "noise_switch": (None, None, "episode of the noise switch (default: half the episodes)"),
     "warmup": (0, 5000, "steps of uniformly random actions before the first update"),
     "curriculum": (0, 300, "episodes over which starts move from Table III to Table II"),
-    "world_ramp": (0, 0, "episodes over which the world's ranges widen from nominal to full"),
     "update_every": (1, 2, "one learn() every K decisions (1: every decision, as the paper)"),
     "eval_every": (0, 25, "validate every N episodes and keep the best in best.npz (0: never)"),
     "eval_starts": (10, 10, "Table III starts of each validation (seeds 50000 on)"),
@@ -85,79 +76,86 @@ SETTINGS = {
     "decisions": (0, 0, "stop (and save) after this many decisions in all (0: no limit)"),
     "stop_after": (0, 1, "end the run once the best validation passes the nominal bar and has "
                          "stood for N checks, its own the first: 1 ends the run at the first policy "
-                         "that passes (0: never)"),
+                         "that passes (0: never; needs --eval-every)"),
 }
 RUN_CONTROL = ("episodes", "max_minutes", "decisions", "checkpoint_every", "report_every", "stop_after")
-CHOICES = {"reward": (*quadenv.REWARDS, "commanded"), "layout": tuple(quadenv.LAYOUTS), "action": quadenv.ACTIONS,
-           "world": tuple(quadworld.WORLDS), "actor_out": ("clip", "tanh", "sigmoid"),
-           "dtype": ("float32", "float64")}
-PAPER = {k: v[0] for k, v in SETTINGS.items()}
-IMPROVED = {k: v[1] for k, v in SETTINGS.items()}
-# robust flight in a real room: the flow deck's hand-written hold (controllers/pd.py: HoldPD) flies,
-# and the agent learns a correction on its command of up to 0.15 of u (real_room/residual.py), in
-# the improved preset's MDP in a world that varies (real_room/world.py)
-ROBUST = dict(IMPROVED, world="real-room",  # wind, gusts, mass, thrust, lag, noise, latency, pillars,
-                                           # rooms; in half the episodes all mild or all severe together
-              world_ramp=1000,             # nominal at first, the full ranges from episode 1000
-              hover_authority=0.34,        # the rotors' whole range, 0 to 0.68: a 25 % heavier drone with
-                                           # weak rotors hovers at 0.47
-              obs_extras="prev_action,range_delta,range_rate,flow,flow_velocity,flow_position,flow_climb",
-                                           # a smoothed range rate; the flow deck, the velocity it gives,
-                                           # the way and the climb since the start (what the hold reads)
-              residual=0.15,               # the correction's cap: 0.5 costs the hardest rows (RESULTS.md)
-              hold_weight=0.1,             # stay where you were put (real_room/world.py: hold_penalty)
-              episodes=1500,               # the whole ramp and more (13 min on one core); the best kept
-              actor_lr=5e-5, critic_lr=5e-4,                      # half: a steadier policy
-              batch_size=256,              # twice the rows per update
-              confirm_wall_share=evaluate.WALL_SHARE,   # the bar's 27 of 30
-              stop_after=0)
-# commanded flight in the real room: a pilot's velocity command joins the observation, the flow
-# deck's PD tracks a setpoint and the agent moves the setpoint off the command to keep off what
-# the rays see (real_room/commanded.py), trained on the pilots of commanded.PILOTS
-COMMANDED = dict(ROBUST, reward="commanded",  # its own reward: tracking, clearance, the crash
-                 obs_extras="command,range_rate,flow,flow_velocity,flow_position,flow_climb",
-                 residual=0.25,    # m/s: a correction on the rule-based filter's setpoint (0.5 flew worse)
-                 hold_weight=0.0, confirm_starts=0,
-                 episodes=1800)    # 22.6 to 24.3 min on one core (results/commanded.json)
-PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST, "commanded": COMMANDED}
+PRESETS = {"paper": {k: v[0] for k, v in SETTINGS.items()}, "improved": {k: v[1] for k, v in SETTINGS.items()}}
+PAPER, IMPROVED = PRESETS["paper"], PRESETS["improved"]
+# the flags a constructor does not check itself (QuadEnv and DDPG check theirs): their type here
+CHECKS = {**dict.fromkeys(("episodes", "max_steps", "buffer_size", "batch_size", "eval_starts", "update_every",
+                           "checkpoint_every", "report_every"), runs.POSITIVE_INT),
+          **dict.fromkeys(("seed", "noise_switch", "warmup", "curriculum", "eval_every", "decisions",
+                           "confirm_starts", "stop_after"), runs.COUNT),
+          **dict.fromkeys(("collision_penalty", "noise_std", "max_minutes"), runs.NOT_NEGATIVE),
+          "actor_lr": runs.POSITIVE, "critic_lr": runs.POSITIVE,
+          "hidden": runs.checked(str, lambda v: all(h.isdigit() and int(h) > 0 for h in v.split(",")),
+                                 "expected positive sizes like 64,64"),
+          "confirm_wall_share": runs.checked(float, lambda v: 0 < v <= 1, "must be in (0, 1]")}
+CHOICES = {"dtype": ("float32", "float64")}
 VALIDATION_SEED = 50_000   # validation start i uses seed 50000 + i: never evaluate.py's test seeds
 CONFIRM_SEED = 60_000      # confirmation start i uses seed 60000 + i: nor validation's
 
 
 # ---- the training loop (III.B; Algorithm 1 of DDPG)
-def train(cfg, agent, env, run):
-    """Act with exploration noise, step, store, learn, until cfg["episodes"] or a stop."""
-    s = run.obs_in_flight if run.in_episode else start_episode(cfg, env, run)
-    while run.episode < cfg["episodes"] and not run.stop_requested:
-        a = explore(cfg, agent, env, s, run)
-        s2, r, terminated, truncated, info = env.step(a)
-        run.check_transition(s2, r)                       # never store a non-finite transition
-        agent.remember(s, a, r, s2, terminated)           # a time limit is not terminal
-        learning = run.total_steps >= cfg["warmup"] and run.total_steps % cfg["update_every"] == 0
-        stats = agent.learn() if learning else None           # eq. (3)-(6)
-        s = s2                                            # the easy-to-miss line
-        run.after_step(r, info, stats)
-        if terminated or truncated:
-            run.end_episode(terminated, noise_mean(cfg, run.episode))     # log.csv, progress
-            if cfg["eval_every"] and run.episode % cfg["eval_every"] == 0:
-                run.keep_if_best(agent, validate(agent, cfg, run.best_validation()))   # not the last
-            run.checkpoint_if_due(agent, env)
-            if run.out_of_time() or run.episode >= cfg["episodes"] or run.out_of_decisions():
-                break
-            if stop_when_it_flies(run.validations, cfg["stop_after"]):
-                run.say(f"the best validation passes and has stood for {cfg['stop_after']} "
-                        f"check{'s' if cfg['stop_after'] > 1 else ''}: stop")
-                break
-            s = start_episode(cfg, env, run)
-    return run.finish(agent, env)
+def train(cfg, agent, env, run, state, stop, plug):
+    """Act with exploration noise, step, store, learn, until cfg["episodes"], a limit or a stop;
+    returns the exit status. The counters and the episode's sums are the loop's; at each episode's
+    end run (runs.Run) logs them, and checkpoints them with the generators when due."""
+    episode, steps, validations = state["episode"], state["steps"], state["validations"]
+    noise, starts = state["rngs"]["noise"], state["rngs"]["start"]
+    t0, wall = time.perf_counter() - state["wall"], state["wall"]
+
+    def snapshot():      # what lasts between episodes: counters, validations, generators
+        return {"episode": episode, "steps": steps, "wall": wall, "validations": validations,
+                "rngs": {"noise": noise.bit_generator.state, "start": starts.bit_generator.state},
+                "env_rng": env.np_random.bit_generator.state}
+
+    while episode < cfg["episodes"] and not stop.signal:
+        s, info = start_episode(cfg, env, episode, starts, plug)
+        ret, length, updates, done = 0.0, 0, 0, False
+        terms, losses = dict.fromkeys(info["reward_terms"], 0.0), [0.0, 0.0, 0.0]
+        while not done:
+            a = explore(cfg, agent, env, s, steps, episode, noise)
+            s2, r, terminated, truncated, info = env.step(a)
+            if not math.isfinite(r + float(np.sum(s2))):     # never store a non-finite transition
+                raise runs.Diverged(f"non-finite transition at episode {episode + 1}")
+            agent.remember(s, a, r, s2, terminated)           # a time limit is not terminal
+            if steps >= cfg["warmup"] and steps % cfg["update_every"] == 0:
+                stats = agent.learn()                         # eq. (3)-(6)
+                if stats is not None:
+                    if not math.isfinite(stats["critic_loss"] + stats["actor_loss"]):
+                        raise runs.Diverged(f"loss is not finite at episode {episode + 1}")
+                    losses = [x + stats[k] for x, k in zip(losses, ("critic_loss", "actor_loss", "q_mean"))]
+                    updates += 1
+            s = s2                                            # the easy-to-miss line
+            steps, ret, length = steps + 1, ret + r, length + 1
+            for k, v in info["reward_terms"].items():
+                terms[k] += v
+            done = terminated or truncated
+        episode, wall = episode + 1, time.perf_counter() - t0
+        critic, actor, q = (x / max(1, updates) for x in losses)
+        run.episode_ended({"episode": episode, "steps": steps, "return": float(ret), "length": length,
+                           "crashed": int(terminated), **{f"r_{k}": float(v) for k, v in terms.items()},
+                           "noise_mean": noise_mean(cfg, episode - 1), "critic_loss": float(critic),
+                           "actor_loss": float(actor), "q_mean": float(q), "wall_seconds": wall}, validations)
+        if cfg["eval_every"] and episode % cfg["eval_every"] == 0:     # the best kept, not the last
+            v = plug["validate"](agent, cfg, plug["make_env"], runs.best(validations))
+            validations.append(dict(v, episode=episode, steps=steps, wall=wall))
+            run.keep_if_best(agent, validations)
+        if episode % cfg["checkpoint_every"] == 0:
+            run.save(agent, snapshot())
+        if out_of_time(cfg, run, episode, steps, wall) or stop_when_it_flies(validations, cfg["stop_after"], run):
+            break
+    run.save(agent, snapshot())
+    return run.finish(snapshot(), stop.signal)
 
 
-def explore(cfg, agent, env, s, run):
+def explore(cfg, agent, env, s, steps, episode, rng):
     """The action taken in training: uniform in the box during the warm-up, then
     mu(s) + N(mean, std) (IV.B), clipped to the box."""
-    if run.total_steps < cfg["warmup"]:
-        return run.rngs["noise"].uniform(env.action_space.low, env.action_space.high)
-    return agent.act(s, noise_mean(cfg, run.episode), cfg["noise_std"], run.rngs["noise"])
+    if steps < cfg["warmup"]:
+        return rng.uniform(env.action_space.low, env.action_space.high)
+    return agent.act(s, noise_mean(cfg, episode), cfg["noise_std"], rng)
 
 
 def noise_mean(cfg, episode):
@@ -165,95 +163,89 @@ def noise_mean(cfg, episode):
     return cfg["noise_mean"] if episode < cfg["noise_switch"] else cfg["noise_mean_after"]
 
 
-def start_episode(cfg, env, run):
-    """reset(): Table II starts, or Table III ones early in a curriculum. The environment's
-    generator is seeded once, at the first episode."""
-    early = cfg["curriculum"] and run.rngs["start"].uniform() > run.episode / cfg["curriculum"]
-    if cfg["world_ramp"] and env.world:     # and a world that varies more and more
-        strength = min(1.0, run.episode / cfg["world_ramp"])
-        env.world.ranges = quadworld.scale_world(quadworld.WORLDS[cfg["world"]], strength)
-    seed = cfg["seed"] if run.episode == 0 else None
-    s, info = env.reset(seed=seed, options={"init": "test" if early else "train"})
-    run.begin_episode(info)
-    return s
+def start_episode(cfg, env, episode, rng, plug):
+    """reset(): Table II starts, or Table III ones early in a curriculum; (s, info). The
+    environment's generator is seeded once, at the first episode."""
+    early = cfg["curriculum"] and rng.uniform() > episode / cfg["curriculum"]
+    if plug["before_episode"]:          # a plug's change to the world of this episode
+        plug["before_episode"](cfg, env, episode)
+    return env.reset(seed=cfg["seed"] if episode == 0 else None, options={"init": "test" if early else "train"})
 
 
-def validate(agent, cfg, best=None):
-    """The deterministic policy on Table III starts of its own seeds, in the nominal world:
-    a score (survival first, then a level attitude and a small yaw rate), and whether it
-    passes the bar. A policy that passes and would rank above `best`, the kept one, is
-    confirmed on more starts before it counts as passing. A run in a world that varies flies
-    as many starts in that world too, and their share survived, times 10, adds to the score."""
-    commanded = cfg["reward"] == "commanded"
-    v = validation_numbers(validation_flights(agent, make_env(cfg, world="nominal"), cfg["eval_starts"]), commanded)
-    if cfg["world"] != "nominal":
-        n = cfg["eval_starts"]
-        flights = validation_flights(agent, make_env(cfg), n)
-        v["world_survived"], v["world_n"] = sum(r["survived"] for r in flights), n
-        v["score"] += 10 * v["world_survived"] / n
+def out_of_time(cfg, run, episode, steps, wall):
+    """True at the end of the episodes, past --max-minutes or past --decisions (said in a line)."""
+    if cfg["max_minutes"] and wall > 60 * cfg["max_minutes"]:
+        run.say(f"--max-minutes {cfg['max_minutes']} reached at episode {episode}")
+    elif cfg["decisions"] and steps >= cfg["decisions"]:
+        run.say(f"--decisions {cfg['decisions']:,} reached at episode {episode}")
+    else:
+        return episode >= cfg["episodes"]
+    return True
+
+
+def stop_when_it_flies(validations, patience, run=None):
+    """True once the best validation so far (runs.best) passes the bar and has stood for
+    `patience` checks, its own the first (1: at once): the policy flies, and no later check
+    has beaten it."""
+    kept = runs.best(validations)
+    if not patience or kept is None or not kept["passes"] or len(validations) - validations.index(kept) < patience:
+        return False
+    if run is not None:
+        run.say(f"the best validation passes and has stood for {patience} check{'s' if patience > 1 else ''}: stop")
+    return True
+
+
+# ---- validation: the bar (evaluate.passes_bar) on starts no test flies
+def validate(agent, cfg, make_env, best=None, score=None):
+    """The deterministic policy on cfg["eval_starts"] Table III starts of its own seeds:
+    evaluate.summarise's numbers, whether they pass the bar, and a score (survival first, then a
+    level attitude and a small yaw rate; a plug may score its own way: score(v, agent, cfg) -> the
+    entries to add). A policy that passes and would rank above `best`, the kept one, is confirmed
+    on more starts before it counts as passing."""
+    v = evaluate.summarise(fly(agent, make_env(cfg, nominal=True), VALIDATION_SEED, cfg["eval_starts"]))
+    v["passes"] = evaluate.passes_bar(v)
+    v.update((score or paper_score)(v, agent, cfg))
     if v["passes"] and cfg["confirm_starts"] and (best is None or runs.rank(v) > runs.rank(best)):
-        v.update(confirmation(agent, cfg))
+        v.update(confirmation(agent, cfg, make_env))
     return v
 
 
-def validation_numbers(flights, commanded=False):
-    """A validation's numbers from its flights (evaluate.run_episode's): a score (survival
-    first, then a level attitude and a small yaw rate; commanded, then the commanded reward's
-    return, which pays for flying the command), and whether they pass the bar."""
-    v = {"n": len(flights), "survived": sum(r["survived"] for r in flights)}
-    for key in ("mean_abs_roll", "mean_abs_pitch", "mean_abs_yaw_rate", "time", "paper_return") + ("return",) * commanded:
-        v[key] = float(np.mean([r[key] for r in flights]))       # deg, deg, deg/s, s, eq. (10), its own
-    v["tilt"] = v["mean_abs_roll"] + v["mean_abs_pitch"]
-    v["score"] = v["survived"] + (v["return"] / 1000.0 if commanded else
-                                  v["time"] / 100.0 - v["tilt"] / 10.0 - v["mean_abs_yaw_rate"] / 100.0)
-    v["passes"] = evaluate.meets_bar(v["survived"], v["n"], v["mean_abs_roll"], v["mean_abs_pitch"],
-                                     v["mean_abs_yaw_rate"])
-    return v
+def paper_score(v, agent=None, cfg=None):
+    """Flights survived, then: mean time (s) / 100 - tilt (deg) / 10 - yaw rate (deg/s) / 100."""
+    tilt = v["mean_abs_roll_deg"] + v["mean_abs_pitch_deg"]
+    return {"score": v["survived"] + (v["mean_time_s"] / 100.0 - tilt / 10.0 - v["mean_abs_yaw_rate_dps"] / 100.0)}
 
 
-def confirmation(agent, cfg):
+def confirmation(agent, cfg, make_env):
     """The bar again on confirm_starts Table III starts and as many wall starts of their own:
     a policy picked as the best of a few starts must hold on starts it was not picked on."""
-    env, n, control = make_env(cfg, world="nominal"), cfg["confirm_starts"], evaluate.agent_controller(agent)
-    seeds = range(CONFIRM_SEED, CONFIRM_SEED + n)
-    test = evaluate.summarise([evaluate.run_episode(env, control, s, {"init": "test"}) for s in seeds])
-    wall = evaluate.summarise([evaluate.run_episode(env, control, s, evaluate.start_options("wall", s))
-                               for s in seeds])
-    passes = (evaluate.meets_bar(test["survived"], n, test["mean_abs_roll_deg"], test["mean_abs_pitch_deg"],
-                                 test["mean_abs_yaw_rate_dps"])
-              and wall["survived"] >= cfg["confirm_wall_share"] * n)
+    env, n = make_env(cfg, nominal=True), cfg["confirm_starts"]
+    test = evaluate.summarise(fly(agent, env, CONFIRM_SEED, n))
+    wall = evaluate.summarise(fly(agent, env, CONFIRM_SEED, n, "wall"))
+    passes = evaluate.passes_bar(test, wall, cfg["confirm_wall_share"])
     return {"passes": passes, "confirmed": passes, "confirm_survived": test["survived"],
             "confirm_wall": wall["survived"], "confirm_n": n}
 
 
-def validation_flights(agent, env, n):
-    return [evaluate.run_episode(env, evaluate.agent_controller(agent), seed, {"init": "test"})
-            for seed in range(VALIDATION_SEED, VALIDATION_SEED + n)]
-
-
-def stop_when_it_flies(validations, patience):
-    """True once the best validation so far (runs.rank) passes the bar and has stood for
-    `patience` checks, its own the first (1: at once): the policy flies, and no later check
-    has beaten it."""
-    if not patience or not validations:
-        return False
-    best = max(range(len(validations)), key=lambda i: runs.rank(validations[i]))   # the first of equals
-    return validations[best]["passes"] and len(validations) - best >= patience
+def fly(agent, env, first, n, scenario="test"):
+    """The policy's flights from the starts of seeds first, ..., first + n - 1."""
+    return [evaluate.run_episode(env, evaluate.agent_controller(agent), seed, evaluate.start_options(scenario, seed))
+            for seed in range(first, first + n)]
 
 
 # ---- what a config builds
-def make_env(cfg, world=None, yardstick=True):
-    """The training environment a config describes (in the named world if given, for flights
-    that no one trains on: without the hold term); yardstick=False for the loop's own (env.py)."""
-    ranges = quadworld.WORLDS[cfg["world"] if world is None else world]
-    hold = cfg["hold_weight"] if world is None else 0.0
-    return evaluate.make_env(reward=cfg["reward"], layout=cfg["layout"], max_steps=cfg["max_steps"],
-                             collision_penalty=cfg["collision_penalty"],
-                             action_repeat=cfg["action_repeat"], action=cfg["action"],
-                             obs_extras=[e for e in cfg["obs_extras"].split(",") if e],
-                             hover_authority=cfg["hover_authority"], residual=cfg["residual"],
-                             world=quadworld.World(ranges, hold) if ranges or hold else None,
-                             yardstick=yardstick)
+def env_kwargs(cfg):
+    """The QuadEnv arguments of a config."""
+    return {"reward": cfg["reward"], "layout": cfg["layout"], "max_steps": cfg["max_steps"],
+            "collision_penalty": cfg["collision_penalty"], "action_repeat": cfg["action_repeat"],
+            "action": cfg["action"], "obs_extras": [e for e in cfg["obs_extras"].split(",") if e],
+            "hover_authority": cfg["hover_authority"]}
+
+
+def make_env(cfg, nominal=False):
+    """The environment a config describes: the paper's room, whatever nominal says (a plug's
+    environment leaves out for nominal=True what varies, for validation's flights)."""
+    return quadenv.QuadEnv(**env_kwargs(cfg))
 
 
 def make_agent(cfg, env):
@@ -268,58 +260,54 @@ def make_agent(cfg, env):
     return agent
 
 
-# ---- the command line, generated from SETTINGS
-def parse_args(argv=None):
+# What main() plugs in: the presets (each every setting), the flags' help, checks and choices,
+# the environment a config builds, the validation, and a change to each episode's world (none).
+CORE = {"presets": PRESETS, "help": {k: v[2] for k, v in SETTINGS.items()}, "checks": CHECKS,
+        "choices": CHOICES, "make_env": make_env, "validate": validate, "before_episode": None}
+
+
+# ---- the command line, generated from the plug's presets
+def parse_args(argv=None, plug=CORE):
     """-> (args, given): given holds the settings named on the command line."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     p.error = runs.fail   # argparse's own complaints become one line, status 2
-    p.add_argument("--preset", choices=PRESETS, help="the settings to start from: paper (the "
-                   "default), improved (V.C's fixes, README \"Departures\") or robust (improved, "
-                   "in a randomised world); without it, --reward improved picks the improved preset")
+    presets = plug["presets"]
+    p.add_argument("--preset", choices=presets, help=f"the settings to start from: {', '.join(presets)} "
+                   "(default paper; --reward improved picks the improved preset)")
     groups = {False: p.add_argument_group("settings (fixed once a run starts)"),
               True: p.add_argument_group("run control (may change with --resume)")}
-    for name, (paper, improved, text) in SETTINGS.items():
-        default = (f"default {paper!r}" if paper == improved == ROBUST[name] else
-                   f"paper {paper!r}; improved {improved!r}" + ("" if ROBUST[name] == improved
-                                                               else f"; robust {ROBUST[name]!r}"))
-        groups[name in RUN_CONTROL].add_argument(
-            "--" + name.replace("_", "-"), type=int if paper is None else type(paper),
-            choices=CHOICES.get(name), help=f"{text} ({default})")
+    for name, text in plug["help"].items():
+        values = {preset: cfg[name] for preset, cfg in presets.items()}
+        default = (f"default {values['paper']!r}" if len(set(map(repr, values.values()))) == 1 else
+                   "; ".join(f"{preset} {v!r}" for preset, v in values.items()))
+        kind = plug["checks"].get(name, int if values["paper"] is None else type(values["paper"]))
+        groups[name in RUN_CONTROL].add_argument("--" + name.replace("_", "-"), type=kind,
+                                                 choices=plug["choices"].get(name), help=f"{text} ({default})")
     p.add_argument("--out", help="output folder (default runs/<preset>-seed<seed>)")
     p.add_argument("--resume", nargs="?", const="", metavar="DIR",
                    help="continue the run in DIR (or in --out)")
     p.add_argument("--force", action="store_true", help="overwrite an existing run in --out")
     args = p.parse_args(argv)
-    given = {k: getattr(args, k) for k in ["preset", *SETTINGS] if getattr(args, k) is not None}
-    runs.check(given)
-    return args, given
+    return args, {k: getattr(args, k) for k in ["preset", *plug["help"]] if getattr(args, k) is not None}
 
 
-def new_config(given):
+def new_config(given, plug=CORE):
     """The preset's settings, overridden by the flags given."""
-    cfg = {**PRESETS[preset_of(given)], **given, "preset": preset_of(given)}
+    preset = preset_of(given, plug)
+    cfg = {**plug["presets"][preset], **given, "preset": preset}
     if cfg["noise_switch"] is None:
         cfg["noise_switch"] = cfg["episodes"] // 2    # the paper: 10,000 of 20,000
-    runs.check(cfg)
-    extras = [e for e in cfg["obs_extras"].split(",") if e]
-    bad = [e for e in extras if e not in EXTRAS]
-    if bad:
-        runs.fail(f"argument --obs-extras: unknown {bad[0]!r} "
-                  f"(choose from {', '.join(EXTRAS)})")
-    try:
-        sensors.Sensors(extras)          # the order its blocks need (flow before flow_velocity)
-    except ValueError as e:
-        runs.fail(f"argument --obs-extras: {e}")
-    problem = cfg["residual"] and pd.hold_problem(cfg["action"], extras)
-    if problem:
-        runs.fail(f"argument --residual: {problem}")
+    if cfg["stop_after"] and not cfg["eval_every"]:
+        runs.fail("argument --stop-after: needs --eval-every")
+    if cfg["batch_size"] > cfg["buffer_size"]:       # learn() would wait for it for ever
+        runs.fail(f"argument --batch-size: must be at most --buffer-size {cfg['buffer_size']}, got {cfg['batch_size']}")
     return cfg
 
 
-def resumed_config(cfg, given):
+def resumed_config(cfg, given, plug=CORE):
     """A run's recorded config with the run-control flags given; any other setting that
     differs from the run's is refused, never silently ignored."""
-    unknown = sorted(set(SETTINGS) - set(cfg))
+    unknown = sorted(set(plug["help"]) - set(cfg))
     if unknown:
         runs.fail(f"this run has no setting {', '.join(unknown)}: it was made by another train.py; "
                   "start a new run")
@@ -331,61 +319,74 @@ def resumed_config(cfg, given):
     return dict(cfg, **{k: v for k, v in given.items() if k in RUN_CONTROL})
 
 
-def setup(args, given, stop, folder):
-    """(cfg, agent, env, run, banner) of a new run in folder, or of the run --resume continues."""
+def built(cfg, plug, agent=None):
+    """(env, agent) of a config, a constructor's ValueError (a bad setting) as the flag's one line."""
+    try:
+        env = plug["make_env"](cfg)
+        return env, agent or make_agent(cfg, env)
+    except ValueError as e:
+        runs.fail(runs.flag_error(e, plug["help"]))
+
+
+def setup(args, given, folder, plug):
+    """(cfg, agent, env, out, state, log rows, banner) of a new run in folder, or of the run
+    --resume continues, at the end of the episode its checkpoint was written after."""
     if args.resume is not None:
-        out = args.resume or args.out or default_out(given, folder)
-        agent, meta = runs.read_resume_checkpoint(out)
-        cfg = resumed_config(meta["config"], given)
-        env = make_env(cfg, yardstick=False)
+        out = args.resume or args.out or default_out(given, folder, plug)
+        agent, meta = runs.read_checkpoint(out)
+        cfg = resumed_config(meta["config"], given, plug)
+        env, _ = built(cfg, plug, agent)
         if agent.obs_dim != env.obs_dim or agent.env_kwargs != env.kwargs():
             runs.fail(f"{out}: checkpoint is for another environment ({agent.env_kwargs})")
-        run = runs.Run.restore(out, cfg, env, meta, stop)
-        runs.write_config(out, cfg)     # the checkpoint's settings, with the new run control
-        return cfg, agent, env, run, (f"resuming {out} at episode {run.episode}, step "
-                                      f"{run.total_steps:,} (to episode {cfg['episodes']})")
-    cfg = new_config(given)
-    out = args.out or default_out(given, folder)
+        env.np_random = runs.generator(meta["env_rng"])
+        state = dict(meta, rngs={k: runs.generator(g) for k, g in meta["rngs"].items()})
+        return cfg, agent, env, out, state, meta["log"], (
+            f"resuming {out} at episode {meta['episode']}, step {meta['steps']:,} (to episode {cfg['episodes']})")
+    cfg = new_config(given, plug)
+    env, agent = built(cfg, plug)
+    out = args.out or default_out(given, folder, plug)
     runs.new_folder(out, args.force)
-    env = make_env(cfg, yardstick=False)   # the loop reads its reward, never eq. (10)
-    agent = make_agent(cfg, env)
-    cfg.update(env_kwargs=env.kwargs(), world_ranges=env.world and env.world.ranges, obs_dim=env.obs_dim, act_dim=env.act_dim,
-               versions=runs.package_versions())
-    runs.write_config(out, cfg)
-    rngs = {"noise": np.random.default_rng([cfg["seed"], 1]),
-            "start": np.random.default_rng([cfg["seed"], 2])}
-    run = runs.Run(out, cfg, rngs, stop, env.reward_term_names())
-    return cfg, agent, env, run, (f"training the {cfg['preset']} preset ({cfg['reward']} reward), "
-                                  f"seed {cfg['seed']}, {cfg['episodes']} episodes -> {out}")
+    cfg.update(env_kwargs=env.kwargs(), obs_dim=env.obs_dim, act_dim=env.act_dim, versions=runs.package_versions())
+    state = {"episode": 0, "steps": 0, "wall": 0.0, "validations": [],
+             "rngs": {"noise": np.random.default_rng([cfg["seed"], 1]), "start": np.random.default_rng([cfg["seed"], 2])}}
+    return cfg, agent, env, out, state, [], (f"training the {cfg['preset']} preset ({cfg['reward']} reward), "
+                                             f"seed {cfg['seed']}, {cfg['episodes']} episodes -> {out}")
 
 
-def preset_of(given):
+def preset_of(given, plug=CORE):
     """--preset, else the preset --reward names (paper or improved), else paper."""
-    reward = given.get("reward")
-    return given.get("preset") or (reward if reward in PRESETS else "paper")
+    return given.get("preset") or (given.get("reward") if given.get("reward") in plug["presets"] else "paper")
 
 
-def default_out(given, folder="runs"):
-    return os.path.join(folder, f"{preset_of(given)}-seed{given.get('seed', 0)}")
+def default_out(given, folder="runs", plug=CORE):
+    return os.path.join(folder, f"{preset_of(given, plug)}-seed{given.get('seed', 0)}")
 
 
-def main(argv=None, program="train.py", folder="runs"):
-    """Train, or resume; program: the command the lines it prints name, folder: where a run
-    goes without --out (its latest link beside it)."""
+def main(argv=None, program="train.py", folder="runs", plug=CORE):
+    """Train, or resume; program: the command the lines it prints name, folder: where a run goes
+    without --out (its latest link beside it), plug: what goes past the paper (CORE: nothing)."""
     try:
-        args, given = parse_args(argv)
-        with runs.StopSignals() as stop:     # from here on Ctrl-C saves instead of killing
-            cfg, agent, env, run, banner = setup(args, given, stop, folder)
-            runs.mark_latest(run.out)
-            run.program = program
-            run.open(banner)
-            try:
-                with np.errstate(over="ignore", invalid="ignore"):   # divergence is caught
-                    return train(cfg, agent, env, run)
-            except runs.Diverged as e:
-                return run.diverged(e)
-            finally:
-                run.close()       # log files and training.png, still under our handlers
+        args, given = parse_args(argv, plug)
+        cfg, agent, env, out, state, rows, banner = setup(args, given, folder, plug)
+        runs.write_json(os.path.join(out, "config.json"), cfg)   # with the run control now asked
+        runs.mark_latest(out)
+        run = runs.Run(out, cfg, program, rows)
+        run.say(banner)
+        if state["steps"] < cfg["warmup"]:
+            run.say(f"steps 0 to {cfg['warmup']:,} act uniformly at random and learn nothing (--warmup)")
+        stop = runs.StopSignals(run.say)
+        try:
+            with stop, np.errstate(over="ignore", invalid="ignore"):      # divergence is caught
+                return train(cfg, agent, env, run, state, stop, plug)
+        except runs.Diverged as e:
+            return run.diverged(e)
+        except KeyboardInterrupt:                  # a second signal: the last checkpoint stands
+            run.say(f"stopped at once: the last checkpoint stands; continue with: "
+                    f"{runs.command_of(program)} --resume {out}")
+            return runs.EXIT_SIGTERM if stop.signal == signal.SIGTERM else runs.EXIT_SIGINT
+        finally:
+            run.close()
+            figures.plot_training(out)
     except runs.BadInput as e:
         return runs.report_bad_input(program, e)
 
@@ -393,6 +394,6 @@ def main(argv=None, program="train.py", folder="runs"):
 if __name__ == "__main__":
     try:
         sys.exit(main())
-    except KeyboardInterrupt:    # Ctrl-C before the handlers were in place: nothing learned yet
-        print("train.py: interrupted before training started; nothing to save", file=sys.stderr)
+    except KeyboardInterrupt:    # Ctrl-C outside the loop's handlers: what was saved stands
+        print("train.py: interrupted; the last checkpoint written, if any, stands", file=sys.stderr)
         sys.exit(runs.EXIT_SIGINT)

@@ -12,17 +12,19 @@ of the reference, those you have written and the rest the reference's:
 
 The checkers are below the blanks; nothing in the core imports this file.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import math
 import os
 import sys
 
 import numpy as np
 
-import ddpg_numpy as dd
-import env as quadenv
-import train
+import runs
+
+if __name__ == "__main__":
+    runs.start("class_kit.exercises")   # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import ddpg_numpy as dd  # noqa: E402
+import env as quadenv  # noqa: E402
+import train  # noqa: E402
 
 
 class NotWritten(NotImplementedError):

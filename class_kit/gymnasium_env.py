@@ -3,11 +3,9 @@
     import gymnasium, class_kit.gymnasium_env      # importing this file registers the ids below
     e = gymnasium.make("QuadRoomImproved-v0", render_mode="rgb_array")
 
-Each id is the environment a preset of train.py trains in (train.make_env). Only
+Each id is the environment a preset trains in (real_room/train.py's make_env). Only
 class_kit/ppo.py of the repository imports this file, and it needs gymnasium installed.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import time
 import warnings
 
@@ -18,7 +16,8 @@ except ImportError:
 import mujoco
 import numpy as np
 
-import train
+import evaluate
+from real_room import train as room
 
 IDS = {"QuadRoom-v0": "paper", "QuadRoomImproved-v0": "improved", "QuadRoomRobust-v0": "robust",
        "QuadRoomCommanded-v0": "commanded"}   # id: preset
@@ -28,7 +27,7 @@ RENDER_SIZE = (240, 320)   # rgb_array frames (H, W), from quad.xml's chase came
 
 def render_modes_here():
     """The render modes that can work on this machine: "human" needs a display."""
-    return list(RENDER_MODES) if runs.has_display() else ["rgb_array"]
+    return list(RENDER_MODES) if evaluate.has_display() else ["rgb_array"]
 
 
 class QuadRoomEnv(gymnasium.Env):
@@ -41,10 +40,10 @@ class QuadRoomEnv(gymnasium.Env):
     def __init__(self, preset="paper", render_mode=None, **settings):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}: choose from None, {', '.join(RENDER_MODES)}")
-        unknown = set(settings) - set(train.SETTINGS)
+        unknown = set(settings) - set(room.PAPER)
         if unknown:
-            raise ValueError(f"unknown setting {sorted(unknown)[0]!r}: choose from train.SETTINGS")
-        self.quad = train.make_env(dict(train.PRESETS[preset], **settings))
+            raise ValueError(f"unknown setting {sorted(unknown)[0]!r}: choose from real_room.train.PAPER's")
+        self.quad = room.make_env(dict(room.PRESETS[preset], **settings))
         self.render_mode = render_mode
         # the modes a check may try here; render_fps: one frame per decision
         self.metadata = {"render_modes": render_modes_here(), "render_fps": 1.0 / self.quad.dt}
@@ -102,7 +101,7 @@ class QuadRoomEnv(gymnasium.Env):
 
     def _show(self):
         """The passive viewer shows the state just reached, at most one decision per dt (real time)."""
-        if not runs.has_display():    # the viewer would end the process
+        if not evaluate.has_display():    # the viewer would end the process
             raise RuntimeError("render_mode='human' needs a display (none here): use render_mode='rgb_array'")
         import mujoco.viewer
         if self._viewer is None:

@@ -4,29 +4,29 @@ Stable-Baselines3's PPO, with its defaults, on the CPU, on the paper's and the i
 preset's Gymnasium ids (gymnasium_env.py), each seed for the same wall-clock budget as
 our DDPG's runs of that preset took (the median run of results/paper.json and
 results/improved.json). Like train.py it validates on 10 Table III starts of seeds 50000 on
-(every VALIDATE_EVERY s of training, on the budget's clock) and keeps the best (runs.rank);
+(every VALIDATE_EVERY s of training, on the budget's clock) and keeps the best (runs.best);
 then evaluate.py flies the best and the last from the test and wall starts, as every other
 controller. It writes ppo-paper.json and ppo-improved.json into runs/results/
 (--results-dir results for the committed ones). Optional: it needs
 
     pip install torch==2.13.0 stable-baselines3
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
 import io
 import json
 import os
 import sys
 import time
+import types
 
 import numpy as np
 
+import runs
 
 if __name__ == "__main__":
-    runs.import_mujoco_or_exit("class_kit.ppo")
-import evaluate
-import train
+    runs.start("class_kit.ppo")   # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import evaluate  # noqa: E402
+import train  # noqa: E402
 
 INSTALL = "pip install torch==2.13.0 stable-baselines3"
 IDS = {"paper": "QuadRoom-v0", "improved": "QuadRoomImproved-v0"}   # preset: its Gymnasium id
@@ -61,10 +61,9 @@ def controller(model, scale):
 
 
 def validate(model, scale, cfg):
-    """train.validate's numbers for the PPO policy: 10 Table III starts of its own seeds."""
-    env = train.make_env(cfg, world="nominal")
-    return train.validation_numbers([evaluate.run_episode(env, controller(model, scale), seed, {"init": "test"})
-                                     for seed in range(train.VALIDATION_SEED, train.VALIDATION_SEED + cfg["eval_starts"])])
+    """train.validate's numbers for the PPO policy, unconfirmed: 10 Table III starts of its own seeds."""
+    policy = types.SimpleNamespace(act=controller(model, scale))     # what train.validate asks of an agent
+    return train.validate(policy, dict(cfg, confirm_starts=0), train.make_env)
 
 
 def train_seed(preset, seed, minutes, sb3, gymnasium):
@@ -84,7 +83,7 @@ def train_seed(preset, seed, minutes, sb3, gymnasium):
             if elapsed - clock["last_check"] >= VALIDATE_EVERY:
                 clock["last_check"] = elapsed
                 v = dict(validate(self.model, scale, cfg), steps=int(self.num_timesteps), wall=elapsed)
-                if not validations or runs.rank(v) > runs.rank(max(validations, key=runs.rank)):
+                if not validations or runs.rank(v) > runs.rank(runs.best(validations)):
                     best["params"] = io.BytesIO()
                     self.model.save(best["params"])
                 validations.append(v)
@@ -92,13 +91,13 @@ def train_seed(preset, seed, minutes, sb3, gymnasium):
     model.learn(total_timesteps=10 ** 9, callback=Budget())
     wall = time.perf_counter() - clock["start"]
     result = {"seed": seed, "steps": int(model.num_timesteps), "wall_minutes": wall / 60,
-              "episodes": None, "validations": [{k: v[k] for k in ("steps", "wall", "score", "survived", "n",
-                                                                   "paper_return", "passes")} for v in validations]}
+              "episodes": None, "validations": [{k: v[k] for k in ("steps", "wall", "score", "survived", "episodes",
+                                                                   "mean_paper_return", "passes")} for v in validations]}
     kept = {"last": model}
     if "params" in best:
         best["params"].seek(0)
         kept["best"] = sb3.PPO.load(best["params"], device="cpu")
-    quad = train.make_env(cfg, world="nominal")
+    quad = train.make_env(cfg)
     for which, m in kept.items():
         flights = {"agent": (lambda s, m=m: controller(m, scale), quad)}
         result[which] = {sc: evaluate.evaluate(flights, sc, evaluate.EPISODES[sc])[0]["agent"]

@@ -5,14 +5,16 @@ shows only in the learning curves. Each is applied from here to the reference fo
 of train.py: ddpg_numpy.py and train.py stay as they are. The walkthrough shows each bug's
 curves and asks which bug gave them (python -m tools.experiments bug-NAME trains its seeds).
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import sys
 
 import numpy as np
 
-import ddpg_numpy as dd
-import train
+import runs
+
+if __name__ == "__main__":
+    runs.start("class_kit.silent_bugs")   # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import ddpg_numpy as dd  # noqa: E402
+import train  # noqa: E402
 
 BUGS = {   # name: the one line, as a student might write it
     "no-done-mask": "y = r + gamma * Q_targ(s2, mu_targ(s2)): the target bootstraps through a crash",
@@ -45,11 +47,11 @@ def state_not_advanced():
     """As if train() never ran s = s2: act on, and remember, the first state of the episode."""
     first, start, explore, remember = {}, train.start_episode, train.explore, dd.DDPG.remember
 
-    def start_episode(cfg, env, run):
-        first["s"] = start(cfg, env, run)
-        return first["s"]
+    def start_episode(*args):
+        first["s"], info = start(*args)
+        return first["s"], info
     train.start_episode = start_episode
-    train.explore = lambda cfg, agent, env, s, run: explore(cfg, agent, env, first.get("s", s), run)
+    train.explore = lambda cfg, agent, env, s, *rest: explore(cfg, agent, env, first.get("s", s), *rest)
     dd.DDPG.remember = lambda self, s, a, r, s2, terminal: remember(self, first.get("s", s), a, r, s2, terminal)
 
 

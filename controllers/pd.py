@@ -1,72 +1,28 @@
-"""Hand-written controllers, the yardsticks a learned policy is read beside (past the paper).
+"""The flow deck's hand-written controllers of the real room (past the paper), beside evaluate.py's
+range PD, whose inner loop they end in (attitude PD, yaw-rate damping and the rotors' mixer).
 
-pd_controller: a cascade PD of the paper's room, from the observation alone: its height from
-the down and up rays, the walls from the four plate-edge rays (evaluate.py's "pd").
-HoldPD: the flow deck's hold of the real room: a PID on the way and climb since the start that
-the flow deck gives (real_room/sensors.py), pushed off whatever the rangefinders see near, and
-acting on the deck only while it sees (real_room/stress.py's "hold"; the PD that the robust
-preset's learned correction corrects, real_room/residual.py).
-Both end in pd_inner_loop: attitude PD, yaw-rate damping and the rotors' mixer.
+HoldPD: the flow deck's hold: a PID on the way and climb since the start that the flow deck gives
+(real_room/sensors.py), pushed off whatever the rangefinders see near, and acting on the deck only
+while it sees (real_room/stress.py's "hold"; the PD that the robust preset's learned correction
+corrects, real_room/residual.py). TrackPD: HoldPD flying a velocity setpoint, as a stick commands
+it (real_room/commanded.py).
 """
 import math
 
 import numpy as np
 
 import env as quadenv
+from evaluate import GRAVITY, SEEN, pd_inner_loop
 
-GRAVITY = 9.81       # m/s^2: an acceleration asked for over GRAVITY is the tilt that gives it
-# the range PD's gains, hand-tuned on Table III starts (not on the test seeds' outcome)
-PD = {"att_p": 0.6, "att_d": 0.08, "yaw_d": 0.05, "z_p": 0.12, "z_d": 0.15,
-      "wall_p": 0.25, "vel_d": 0.8, "max_tilt": 0.3, "z_ref": 3.0}
 # HoldPD's gains: a first guess, kept when a few others flew the stress test's "all of the
 # above" no better; the walls' two: the second pair tried
 HOLD_PD = {"p": 1.0, "d": 1.5, "i": 0.3, "max_tilt": 0.6, "z_p": 2.0, "z_d": 2.0, "z_i": 1.0,
            "wall_gain": 4.0, "wall_reach": 2.0}
 HOLD_INPUTS = ("flow_velocity", "flow_position", "flow_climb")   # its last 5 inputs: v (2), way (2), climb
 UPRIGHT_FLOOR = 0.5  # R22 below which the collective's tilt boost 1 / R22 grows no more (2x at most)
-SEEN = 2.9           # m: a ray reading less than this sees something (the cut-off is 3 m)
 TRACK_GAIN = 2.0     # 1/s: TrackPD's velocity loop, m/s^2 per m/s of error (a time constant of 0.5 s)
 MOVING = 0.05        # m/s: a setpoint faster than this moves the drone; slower, TrackPD holds
 FUSE_TIME = 0.6      # s: TrackPD's velocity trusts the accelerometer over this, the flow deck beyond
-
-
-def pd_controller(dt):
-    """The range PD, obs (S,) -> rotor commands (4,), a decision every dt s. Both layouts begin
-    with the same 6 rays, so it flies either."""
-    k, memory = PD, {}
-
-    def act(obs):
-        R, r = obs[:9], obs[15:21]                            # r: +x -x +y -y up down
-        tilt = R[8]                                           # R22: cos of the tilt
-        z = r[5] * tilt if r[5] < SEEN else (6.0 - r[4] * tilt if r[4] < SEEN else k["z_ref"])
-        prev = memory.get("prev", (z, r))
-        vz = (z - prev[0]) / dt                               # height rate from the ranges
-        # velocity toward each wall from the change of its range; 0 where nothing is seen
-        seen = (r[:4] < SEEN) & (prev[1][:4] < SEEN)
-        dr = np.where(seen, (r[:4] - prev[1][:4]) / dt, 0.0)
-        vx, vy = (dr[1] - dr[0]) / 2, (dr[3] - dr[2]) / 2
-        memory["prev"] = (z, r.copy())
-        # outer loop: push away from near walls, damp the seen velocity
-        ax = k["wall_p"] * (r[0] - r[1]) - k["vel_d"] * vx
-        ay = k["wall_p"] * (r[2] - r[3]) - k["vel_d"] * vy
-        pitch_ref = np.clip(ax / GRAVITY, -k["max_tilt"], k["max_tilt"])   # +pitch tilts thrust to +x
-        roll_ref = np.clip(-ay / GRAVITY, -k["max_tilt"], k["max_tilt"])   # +roll tilts thrust to -y
-        T = (quadenv.HOVER_COMMAND + k["z_p"] * (k["z_ref"] - z) - k["z_d"] * vz) / max(tilt, 0.7)
-        return pd_inner_loop(obs, roll_ref, pitch_ref, T)    # height PD on the collective T
-    return act
-
-
-def pd_inner_loop(obs, roll_ref, pitch_ref, T):
-    """Attitude PD and yaw-rate damping from R and the gyro, mixed about the collective T into
-    rotor commands (4,); rotors 1..4 sit at +x+y, -x+y, -x-y, +x-y (quad.xml)."""
-    k, omega = PD, obs[12:15]
-    roll, pitch, _ = quadenv.euler_zyx(obs[:9])
-    tau_r = k["att_p"] * (roll_ref - roll) - k["att_d"] * omega[0]
-    tau_p = k["att_p"] * (pitch_ref - pitch) - k["att_d"] * omega[1]
-    tau_y = -k["yaw_d"] * omega[2]
-    # mixer: roll torque ~ sum y_i f_i, pitch torque ~ -sum x_i f_i, yaw: rotors 1, 3 +
-    return np.array([T + tau_r - tau_p + tau_y, T + tau_r + tau_p - tau_y,
-                     T - tau_r + tau_p + tau_y, T - tau_r - tau_p - tau_y])
 
 
 def hold_problem(action, obs_extras):
@@ -133,12 +89,6 @@ class HoldPD:
     def push(r):
         """m/s^2 away from something r m away."""
         return HOLD_PD["wall_gain"] * max(0.0, HOLD_PD["wall_reach"] - r)
-
-    def get_state(self):
-        return {"sum": self.sum.tolist(), "climb": None if self.climb is None else float(self.climb)}
-
-    def set_state(self, state):
-        self.sum, self.climb = np.array(state["sum"], float), state["climb"]
 
 
 def hold_pd(env):
@@ -215,15 +165,6 @@ class TrackPD(HoldPD):
             return self.pid(obs, TRACK_GAIN / HOLD_PD["d"] * (v - sp[:2]), vz - sp[2], np.array([0.0, 0.0, climb_error]))
         self.ref[:2] *= self.leak
         return self.pid(obs, v, vz - sp[2], np.array([*(way - turn(self.ref[:2], -yaw)), climb_error]))
-
-    def get_state(self):
-        arrays = {"ref": self.ref, "late": self.late, "gyro": self.gyro, "v": self.v}
-        return dict(super().get_state(), **{k: None if x is None else np.asarray(x).tolist() for k, x in arrays.items()})
-
-    def set_state(self, state):
-        super().set_state(state)
-        for k in ("ref", "late", "gyro", "v"):
-            setattr(self, k, None if state[k] is None else np.array(state[k], float))
 
 
 def track_pd(env):

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 import env as quadenv
-from controllers.pd import SEEN
+from evaluate import SEEN
 
 PREVENTION = {"margin": 0.5, "accel": 2.0, "delay": 0.7,   # m, m/s^2, s: tuned on the training pilots
               "ceiling": 3.5}   # m over the floor: the flow deck reads to 4 m, and flies blind above

@@ -24,7 +24,7 @@ import numpy as np
 import env as quadenv
 from controllers import pd, prevention
 from real_room import sensors
-from real_room.residual import Wrapper
+from real_room.residual import Wrapper, residual_cap
 
 SETPOINT_REACH = np.array([2.5, 2.5, 1.0])   # m/s: how far the agent may move the setpoint
 WEIGHTS = {"alive": 1.0,           # + per decision flown: a crash costs the future
@@ -92,9 +92,6 @@ class Pilot:
                 self.command, self.left = random_stick(self.rng), self.rng.uniform(*HOLD_S)
         return self.command
 
-    def get_state(self):
-        return {"kind": self.kind, "left": self.left, "command": self.command.tolist()}
-
 
 def training_pilot(rng, env):
     """One episode's pilot of PILOTS and its reset options: random sticks; one command held; one
@@ -134,9 +131,8 @@ class CommandedEnv(Wrapper):
     def __init__(self, env, residual=0.0):
         reason = commanded_problem(env)
         if reason:
-            raise ValueError(reason)
-        if not 0.0 <= float(residual) <= 2.0:
-            raise ValueError(f"residual must be in [0, 2] m/s, got {residual}")
+            raise ValueError(f"reward: commanded {reason}")
+        residual = residual_cap(residual)          # m/s
         self.env, self.track, self.obs, self.pilot = env, pd.track_pd(env), None, None
         self.residual, self.command_at = float(residual), pd.block_at(env, "command")
         self.prevent = filtered(self) if residual else None      # the rule-based filter, as an action
@@ -196,26 +192,8 @@ class CommandedEnv(Wrapper):
         info["command"] = command
         return self.obs, sum(terms.values()), terminated, truncated, info
 
-    def reward_term_names(self):
-        z = np.zeros(3)
-        return list(commanded_terms({"vel": z, "yaw": 0.0, "ranges": [], "collided": False}, z, z, z, 0.0))
-
     def kwargs(self):
         return dict(self.env.kwargs(), reward="commanded", residual=self.residual)
-
-    def get_state(self):
-        return dict(self.env.get_state(), track=self.track.get_state(), pilot=self.pilot and self.pilot.get_state(),
-                    a_prev=self.a_prev.tolist())
-
-    def set_state(self, state):
-        self.obs = self.env.set_state(state)
-        self.track.set_state(state["track"])
-        self.a_prev = np.array(state["a_prev"])
-        p = state["pilot"]
-        self.pilot = p and Pilot(p["kind"], self.env.np_random, p["command"])
-        if self.pilot:
-            self.pilot.left = p["left"]
-        return self.obs
 
 
 # ---- the two hand-written ways: the PD flying the command as it is, and the PD behind the filter

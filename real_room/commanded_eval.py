@@ -8,8 +8,6 @@ flies at (the centre's distance to its surface); drift from the start and mean s
 mean speed along the wall (slide); the velocity's RMSE against the command once the stick has held
 for 1 s and nothing is within 2 m (sticks); the mean |yaw rate|.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
 import math
 import os
@@ -17,13 +15,16 @@ import sys
 
 import numpy as np
 
+import runs
+
 if __name__ == "__main__":
-    runs.import_mujoco_or_exit("real_room.commanded_eval")   # a bad MUJOCO_GL: one line, before any work
-import env as quadenv
-import evaluate
-from controllers import pd
-from real_room import commanded
-from real_room import world as quadworld
+    runs.start("real_room.commanded_eval")   # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import env as quadenv  # noqa: E402
+import evaluate  # noqa: E402
+from controllers import pd  # noqa: E402
+from real_room import commanded  # noqa: E402
+from real_room import world as quadworld  # noqa: E402
+from real_room.train import env_of  # noqa: E402
 
 SEEDS = 4000           # flight i of row r starts with seed 4000 + 100 r + i: no other test's
 FLIGHTS = 20
@@ -148,7 +149,7 @@ def commanded_test(controllers, flights=FLIGHTS, rows=tuple(ROWS)):
         world, first = ROWS[row][1], SEEDS + 100 * list(ROWS).index(row)
         cells[row] = {}
         for name, (make, kwargs) in controllers.items():
-            env = evaluate.make_env(**kwargs, world=quadworld.World(world) if world else None)
+            env = env_of(kwargs, quadworld.World(world) if world else None)
             seeds = range(first, first + flights)
             cells[row][name] = summarise([fly(env, make, row, seed) for seed in seeds])
     return cells
@@ -158,7 +159,7 @@ def controllers_of(names, agent):
     """{name: (factory, env kwargs)}: the baselines fly the policy's environment with no learned
     residual, the setpoint the command as it is or as the filter caps it."""
     own = dict(agent.env_kwargs, residual=0.0)
-    env = evaluate.make_env(**own)
+    env = env_of(own)
     makers = {"pd": (lambda seed: commanded.as_is(env), own), "filter": (lambda seed: commanded.filtered(env), own),
               "policy": (lambda seed: evaluate.agent_controller(agent), agent.env_kwargs)}
     return {name: makers[name] for name in names}
@@ -168,7 +169,7 @@ def explain(agent, seed=SEEDS + 100):
     """The first flight of "wall at 1 m/s", a line each 0.2 s near the wall: the nearest ray, the
     command, the filter's setpoint and the policy's, the velocity, and the reward's tracking and
     clearance terms: what the drone weighs as it refuses the wall."""
-    env = evaluate.make_env(**agent.env_kwargs)
+    env = env_of(agent.env_kwargs)
     options, normal = row_start("wall at 1 m/s", np.random.default_rng(seed))
     obs, info = env.reset(seed=seed, options=options)
     lines = ["  t s  nearest ray m   command                 its base setpoint       policy's setpoint"
@@ -209,7 +210,7 @@ def parse_args(argv=None):
     p.error = runs.fail
     p.add_argument("--checkpoint", default=SHIPPED, help="the policy (default pretrained/commanded.npz)")
     p.add_argument("--controller", default=",".join(CONTROLLERS), help=f"comma list of {', '.join(CONTROLLERS)}")
-    p.add_argument("--flights", type=int, default=FLIGHTS, help="flights per row")
+    p.add_argument("--flights", type=runs.POSITIVE_INT, default=FLIGHTS, help="flights per row")
     p.add_argument("--row", choices=ROWS, help="fly only this row")
     p.add_argument("--json", help="write the cells to this file")
     p.add_argument("--explain", action="store_true", help="trace the policy's first flight at a wall: the rays, "
@@ -218,16 +219,15 @@ def parse_args(argv=None):
     args.names = [c for c in args.controller.split(",") if c]
     if not args.names or any(c not in CONTROLLERS for c in args.names):
         runs.fail(f"argument --controller: a comma list of {', '.join(CONTROLLERS)}, got {args.controller!r}")
-    runs.check({"episodes": args.flights})
     return args
 
 
 def main(argv=None):
     try:
         args = parse_args(argv)
-        agent = evaluate.load_agent(args.checkpoint)
+        agent = evaluate.load_agent(args.checkpoint, env_of)
         if agent.env_kwargs.get("reward") != "commanded":
-            runs.fail(f"{args.checkpoint}: not a commanded-flight policy (train.py --preset commanded)")
+            runs.fail(f"{args.checkpoint}: not a commanded-flight policy (python -m real_room.train --preset commanded)")
         if args.explain:
             print(explain(agent))
             return 0

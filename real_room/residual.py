@@ -8,12 +8,19 @@ command, both around hover (action="hover"'s u),
 so an agent whose actions are near 0 (ddpg_numpy's actor at its start) flies as the PD does, and
 learns only what the PD gets wrong. The reward, the observation and the world are the QuadEnv's;
 prev_action holds u, the command sent. The robust preset is one (train.py --residual 0.15);
-evaluate.make_env builds it; env.py and ddpg_numpy.py never import this file.
+real_room/train.py builds it; env.py and ddpg_numpy.py never import this file.
 """
 import numpy as np
 
 import env as quadenv
 from controllers import pd
+
+
+def residual_cap(value):
+    """A learned correction's cap as a float, or ValueError in one line: within [0, 2]."""
+    if not 0.0 <= float(value) <= 2.0:
+        raise ValueError(f"residual: must be in [0, 2], got {value}")
+    return float(value)
 
 
 class Wrapper:
@@ -34,16 +41,14 @@ class Wrapper:
 
 class ResidualEnv(Wrapper):
     """env (a QuadEnv that pd.hold_problem accepts) flown by HoldPD, the agent's action a
-    correction of up to `scale` on each rotor's u. Everything but the action, its space, reset,
-    step and the saved state is env's."""
+    correction of up to `scale` on each rotor's u. Everything but the action, its space, reset
+    and step is env's."""
 
     def __init__(self, env, scale):
         reason = pd.hold_problem(env.action_kind, env.obs_extras)
         if reason:
-            raise ValueError(reason)
-        if not 0.0 < float(scale) <= 2.0:
-            raise ValueError(f"residual must be in (0, 2], got {scale}")
-        self.env, self.scale = env, float(scale)
+            raise ValueError(f"residual: {reason}")
+        self.env, self.scale = env, residual_cap(scale)
         self.pd, self.obs = pd.hold_pd(env), None
         self.action_space = quadenv.Box(-np.ones(env.act_dim), np.ones(env.act_dim))
 
@@ -67,11 +72,3 @@ class ResidualEnv(Wrapper):
 
     def kwargs(self):
         return dict(self.env.kwargs(), residual=self.scale)
-
-    def get_state(self):
-        return dict(self.env.get_state(), residual=self.pd.get_state())
-
-    def set_state(self, state):
-        self.obs = self.env.set_state(state)
-        self.pd.set_state(state["residual"])
-        return self.obs

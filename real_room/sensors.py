@@ -6,9 +6,9 @@ command, (forward, left, up) m/s in the heading frame (obs_extras "command",
 real_room/commanded.py). The flow velocity leaves out the gyro's bias, estimated as the
 attitude estimate sees it (body_rate).
 
-QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset, at each
-observation and when it saves or restores an episode, and nowhere else; env.py never imports
-this file, and evaluate.make_env builds the Sensors an environment's obs_extras need.
+QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset and at each
+observation, and nowhere else (the interface is QuadEnv's docstring); env.py never imports this
+file, and real_room/train.py's env_of builds the Sensors an environment's obs_extras need.
 """
 import math
 
@@ -91,8 +91,8 @@ class Sensors:
         extras = list(obs_extras)
         for name, needs in NEEDS.items():
             if name in extras and needs not in extras[:extras.index(name)]:
-                raise ValueError(f"obs_extras {name} reads {needs}: give {needs} before it")
-        self.names = tuple(e for e in extras if e in NAMES)
+                raise ValueError(f"obs_extras: {name} reads {needs}: give {needs} before it")
+        self.names = NAMES              # the blocks it can make
 
     def attach(self, env):
         """Sizes, bounds (low list, high list) and scales of the blocks for env (its ranges
@@ -179,15 +179,3 @@ class Sensors:
                     for x in reading[:2]]
             reading = flow + [reading[2] * (1.0 + FLOW_HEIGHT_NOISE * rng.standard_normal()), 1.0]
         return reading
-
-    def get_state(self):
-        """The blocks' state within an episode, JSON-serialisable (QuadEnv.get_state adds it)."""
-        return {"range_rate": self.rate, "flow": self.flow, "flow_velocity": self.flow_v,
-                "flow_position": self.pos, "flow_climb": [self.z0, self.climb],
-                "gyro_bias": [self.bias, self.R_prev], "command": list(self.command)}
-
-    def set_state(self, state):
-        self.rate, self.flow, self.flow_v = state["range_rate"], state["flow"], state["flow_velocity"]
-        self.pos, (self.z0, self.climb) = state["flow_position"], state["flow_climb"]
-        self.bias, self.R_prev = state["gyro_bias"]
-        self.command = state["command"]

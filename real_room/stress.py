@@ -7,21 +7,22 @@ air and rooms it did not train on (world.py), at fixed test strengths; the rows 
 the range PD, the flow deck's hold alone (controllers/pd.py: HoldPD, the PD the robust
 policy corrects), random.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
 import os
 import sys
 
 import numpy as np
 
+import runs
+
 if __name__ == "__main__":
-    runs.import_mujoco_or_exit("real_room.stress")   # a bad MUJOCO_GL: one line, before any work
-import env as quadenv
-import evaluate
-import figures
-from controllers import pd
-from real_room import world as quadworld
+    runs.start("real_room.stress")   # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import env as quadenv  # noqa: E402
+import evaluate  # noqa: E402
+import figures  # noqa: E402
+from controllers import pd  # noqa: E402
+from real_room import world as quadworld  # noqa: E402
+from real_room.train import env_of  # noqa: E402
 
 STRESS_SEEDS = 3000    # stress flight i starts from Table III with seed 3000 + i: not the
 STRESS_FLIGHTS = 20    # test's (1000 on), the wall's (2000 on) nor validation's (50000 on)
@@ -62,7 +63,7 @@ TEXT = {**figures.CONTROLLER_TEXT, "hold": "the flow deck's hold alone (HoldPD)"
 def stress_env(kwargs, condition, max_steps):
     """The environment of kwargs in the world of one condition (none for "nominal")."""
     world = STRESS[condition]
-    return evaluate.make_env(**dict(kwargs, max_steps=max_steps), world=quadworld.World(world) if world else None)
+    return env_of(dict(kwargs, max_steps=max_steps), quadworld.World(world) if world else None)
 
 
 def stress_test(controllers, flights, max_steps, conditions=tuple(STRESS), each=None):
@@ -143,16 +144,16 @@ def stress_controllers(names, chosen, checkpoint, run):
     if "agent" in names and (not chosen or not (run or checkpoint)):
         paths = {name: path for name, path in SHIPPED.items() if os.path.isfile(path)}
     if "agent" in names and (run or checkpoint):
-        paths["yours"] = runs.find_checkpoint(checkpoint, run, evaluate.PRETRAINED)[0]
+        paths["yours"] = evaluate.find_checkpoint(checkpoint, run, evaluate.PRETRAINED)[0]
     controllers = {}
     for name, path in paths.items():
-        agent = evaluate.load_agent(path)
+        agent = evaluate.load_agent(path, env_of)
         controllers[name] = ((lambda a: lambda seed: evaluate.agent_controller(a))(agent), agent.env_kwargs)
         print(f"{name}: {path}")
     if "pd" in names:
         controllers["pd"] = (evaluate.baseline_factory("pd"), {})
     if "hold" in names:
-        hold_env = evaluate.make_env(**HOLD_ENV)
+        hold_env = env_of(HOLD_ENV)
         controllers["hold"] = (lambda seed: pd.hold_pd(hold_env), HOLD_ENV)
     if "random" in names:
         controllers["random"] = (evaluate.baseline_factory("random"), {})
@@ -166,8 +167,9 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint", help="a checkpoint file instead of a run")
     p.add_argument("--controller", help=f"comma list of {', '.join(CONTROLLERS)} "
                    "(default: the shipped policies, yours, the PDs and random)")
-    p.add_argument("--episodes", type=int, default=STRESS_FLIGHTS, help="flights per cell")
-    p.add_argument("--max-steps", type=int, default=quadenv.MAX_STEPS, help="episode cap in 0.01 s steps (20 s)")
+    p.add_argument("--episodes", type=runs.POSITIVE_INT, default=STRESS_FLIGHTS, help="flights per cell")
+    p.add_argument("--max-steps", type=runs.POSITIVE_INT, default=quadenv.MAX_STEPS,
+                   help="episode cap in 0.01 s steps (20 s)")
     p.add_argument("--out", default=os.path.join("runs", "stress"), help="folder for stress.png")
     p.add_argument("--json", help="write the cells to this file")
     p.add_argument("--no-figures", action="store_true", help="only the table")
@@ -181,7 +183,6 @@ def parse_args(argv=None):
     if bad or not args.names:
         runs.fail(f"argument --controller: unknown {bad[0] if bad else ''!r} "
                   f"(choose from {', '.join(CONTROLLERS)})")
-    runs.check({"episodes": args.episodes, "max_steps": args.max_steps})
     if args.flights is not None and args.flights not in STRESS:
         runs.fail(f"argument --flights: unknown condition {args.flights!r} (choose from {', '.join(STRESS)})")
     return args

@@ -11,7 +11,7 @@ QuadEnv(world=World(ranges)) calls a world at these places and nowhere else:
   step(env)         each decision, before the physics: the gusts move on
   sense(truth, rng) each observation: what noisy sensors report
   reward_terms(pos) each decision, reward="improved": the world's own terms (the hold term)
-  get_state(), set_state(state, env): an episode in flight, for resumed training
+It keeps state only within an episode: reset draws everything anew.
 """
 import math
 import numbers
@@ -180,7 +180,7 @@ class World:
         self.episode = None                 # this episode's draw (sample_world)
         self.pending = []                   # commands sent, not yet applied (latency)
         if not float(hold_weight) >= 0.0:
-            raise ValueError(f"hold_weight must be >= 0, got {hold_weight}")
+            raise ValueError(f"hold_weight: must be >= 0, got {hold_weight}")
         self.hold, self.home = float(hold_weight), [0.0, 0.0, 0.0]
         self.pinned = []                    # pillar centres the next episode puts first (a pilot's)
 
@@ -277,14 +277,3 @@ class World:
     def reward_terms(self, pos):
         """The world's terms of the improved reward at pos (3,): the hold term, with a hold weight."""
         return {"hold": hold_penalty(pos.tolist(), self.home, self.hold)} if self.hold else {}
-
-    def get_state(self):
-        """This episode's draw, the commands in flight and the start, JSON-serialisable."""
-        return {"episode": {k: np.asarray(v).tolist() for k, v in self.episode.items()},
-                "pending": self.pending, "home": self.home}
-
-    def set_state(self, state, env):
-        self.episode = {k: v if k == "pillars" else np.array(v) if isinstance(v, list) else v
-                        for k, v in state["episode"].items()}
-        self.pending, self.home = state["pending"], state["home"]
-        self.apply(env)

@@ -2,7 +2,7 @@
 
 Medians over repeated timings after a warm-up, on the machine it runs on, each beside the
 floor it is measured against:
-1. QuadEnv.step(), as train.py's loop steps it (no yardstick: env.py), against its own
+1. QuadEnv.step(), as train.py's loop steps it, against its own
    physics alone (mj_step2, mj_step1, the accelerometer's stage) in the states it visits,
    and against raw MuJoCo: mj_step of quad.xml with its 14 rangefinders, one per 0.01 s
    physics step (the paper's preset takes one per decision, the improved two), in those
@@ -16,8 +16,6 @@ floor it is measured against:
    the run took to find it;
 5. with --tests, the test suite, python -m pytest -q test_all.py, as a whole.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
 import json
 import os
@@ -26,12 +24,17 @@ import sys
 import time
 import timeit
 
-import mujoco
 import numpy as np
 
-import ddpg_numpy as dd
-import env as quadenv
-import train
+import runs
+
+if __name__ == "__main__":
+    runs.start("tools.bench")   # the float kernels pinned, as train.py's
+import mujoco  # noqa: E402
+
+import ddpg_numpy as dd  # noqa: E402
+import env as quadenv  # noqa: E402
+import train  # noqa: E402
 
 HERE = runs.ROOT   # the repository
 A, H = 4, dd.HIDDEN[0]
@@ -66,9 +69,8 @@ def env_physics_us(e, raw=False):
         mujoco.mj_step(m, d)
         return True                     # _advance's "still finite"; the reset below catches a crash
 
-    def own_step():   # as step() does: the sensors at every step with the yardstick, else at the last
-        k = e.action_repeat
-        ok = all(e._advance(e.yardstick or i == k - 1) for i in range(k))
+    def own_step():   # as step() does: contacts and sensors at every physics step
+        ok = all(e._advance() for _ in range(e.action_repeat))
         mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)   # once a decision
         return ok
     advance = (lambda: all(bare_step() for _ in range(e.action_repeat))) if raw else own_step
@@ -100,7 +102,7 @@ def env_side_by_side_us(cfg, rounds=7):
     """Medians over rounds of [env.step, its own physics, bare mj_step in the states it visits,
     bare mj_step hovering], all per decision and timed in turn in each round, so that a drift of
     the machine's speed moves them alike."""
-    e = train.make_env(cfg, yardstick=False)   # as train.py's loop steps it
+    e = train.make_env(cfg)   # as train.py's loop steps it
     t = [(env_step_us(e, repeat=1), env_physics_us(e), env_physics_us(e, raw=True),
           e.action_repeat * physics_us()) for _ in range(rounds)]
     return [float(np.median(column)) for column in zip(*t)]
@@ -135,7 +137,7 @@ def floor_us(S, B, dtype):
 
 def loop_us(cfg, steps):
     """train.py's inner loop for `steps` decisions, timed per part: (us per decision, {part: us})."""
-    env = train.make_env(cfg, yardstick=False)
+    env = train.make_env(cfg)
     agent, rng = filled_agent(cfg, env), np.random.default_rng(0)
     s, _ = env.reset(seed=0)
     parts, clock = {"env": 0.0, "act": 0.0, "remember": 0.0, "learn": 0.0}, time.perf_counter
@@ -162,7 +164,7 @@ def loop_us(cfg, steps):
 
 def parts_alone_us(cfg):
     """env.step, act, remember and learn of a preset each timed alone: {part: us per decision}."""
-    env = train.make_env(cfg, yardstick=False)
+    env = train.make_env(cfg)
     agent, rng = filled_agent(cfg, env), np.random.default_rng(2)
     obs = env.reset(seed=0)[0]
     a = agent.act(obs)
@@ -178,7 +180,7 @@ def policy_decisions(results="results/improved.json"):
         return []
     found = []
     for s in json.load(open(path))["seeds"]:
-        v = max(s["validations"], key=runs.rank)        # the kept policy: the first of the best
+        v = runs.best(s["validations"])                 # the kept policy: the first of the best
         found.append((v["steps"], v["wall"] / 60))
     return found
 
@@ -238,14 +240,12 @@ def measure(steps, tests):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
+    p.error = runs.fail
     p.add_argument("--json", help="also write the numbers to this file")
-    p.add_argument("--steps", type=int, default=20_000, help="decisions of the training loop timed in (3)")
+    p.add_argument("--steps", type=runs.POSITIVE_INT, default=20_000, help="decisions of the training loop timed in (3)")
     p.add_argument("--tests", action="store_true", help="also time the test suite (5)")
-    args = p.parse_args(argv)
-    if args.steps < 1:
-        print("tools.bench: error: argument --steps: must be >= 1", file=sys.stderr)
-        return 2
     try:
+        args = p.parse_args(argv)
         r = measure(args.steps, args.tests)
     except runs.BadInput as error:
         return runs.report_bad_input("tools.bench", error)

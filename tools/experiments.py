@@ -8,8 +8,6 @@ change only with --results-dir results. python -m tools.experiments --report fil
 tables from results/ (tools/report.py). Experiments that were tried and left are in
 results/DEAD_ENDS.md, with the commit that reruns each.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
 import json
 import os
@@ -17,14 +15,17 @@ import subprocess
 import sys
 import time
 
+import runs
+
 if __name__ == "__main__":
-    runs.import_mujoco_or_exit("tools.experiments")   # a bad MUJOCO_GL: one line, before any work
-import ddpg_numpy as dd
-import env as quadenv
-import evaluate
-from class_kit import silent_bugs
-from real_room import commanded_eval, stress
-from tools import report
+    runs.start("tools.experiments")   # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import ddpg_numpy as dd  # noqa: E402
+import env as quadenv  # noqa: E402
+import evaluate  # noqa: E402
+from class_kit import silent_bugs  # noqa: E402
+from real_room import commanded_eval, stress  # noqa: E402
+from real_room.train import env_of  # noqa: E402
+from tools import report  # noqa: E402
 
 IMPROVED = ["--preset", "improved"]
 # the improved preset with its earlier stop rule, which the ablations were measured on: the best
@@ -82,7 +83,8 @@ EXPERIMENTS = {
 for _bug in silent_bugs.BUGS:
     EXPERIMENTS[f"bug-{_bug}"] = (EARLIER_STOP + ["--batch-size", "256", "--episodes", "1000"], (0, 1, 2),
                                   f"which curves does {_bug} give?")
-PROGRAMS = {f"bug-{b}": ["-m", "class_kit.silent_bugs", b] for b in silent_bugs.BUGS}
+PROGRAMS = {**{f"bug-{b}": ["-m", "class_kit.silent_bugs", b] for b in silent_bugs.BUGS},   # else train.py
+            **{name: ["-m", "real_room.train"] for name in ("robust", "robust-no-hold", "robust-cap-0.5", "commanded")}}
 # flights of an evaluation, where not evaluate.EPISODES: the improved preset's on the full bar
 EVALUATION = {"improved": {"test": 50, "wall": 50}}
 STRESSED = tuple(report.REAL_ROOM)   # their kept policies fly stress.py's worlds too (the real-room tables)
@@ -110,7 +112,7 @@ def finished(out):
 
 
 def program(name):
-    """What an experiment runs: train.py, or silent_bugs.py BUG (which runs train.py)."""
+    """What an experiment runs: train.py, real_room.train, or silent_bugs.py BUG (which runs train.py)."""
     return PROGRAMS.get(name, ["train.py"])
 
 
@@ -179,15 +181,15 @@ def evaluate_run(out, episodes=evaluate.EPISODES, stressed=False):
     cfg = json.load(open(os.path.join(out, "config.json")))
     result = {"seed": cfg["seed"], "episodes": int(log[-1]["episode"]), "steps": int(log[-1]["steps"]),
               "wall_minutes": float(log[-1]["wall_seconds"]) / 60,
-              "validations": [{k: v.get(k) for k in ("episode", "steps", "wall", "score", "survived", "n",
-                                                     "paper_return", "world_survived", "passes", "confirmed")}
+              "validations": [{k: v.get(k) for k in ("episode", "steps", "wall", "score", "survived", "episodes",
+                                                     "mean_paper_return", "world_survived", "passes", "confirmed")}
                               for v in runs.read_validations(out)]}
     for which, file in (("best", "best.npz"), ("last", "checkpoint.npz")):
         path = os.path.join(out, file)
         if not os.path.isfile(path):
             continue
         agent = dd.DDPG.load(path)
-        env = evaluate.make_env(**agent.env_kwargs)          # its MDP, in the paper's room
+        env = env_of(agent.env_kwargs)                       # its MDP, in the paper's room
         controllers = {"agent": (lambda seed: evaluate.agent_controller(agent), env)}
         result[which] = {sc: evaluate.evaluate(controllers, sc, episodes[sc])[0]["agent"]
                          for sc in ("test", "wall")}

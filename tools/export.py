@@ -8,8 +8,6 @@ and TrackPD). The export copies the ones a policy needs into DIR and writes DIR/
 them: the checkpoint's numbers and the switches the C reads, as macros. --int8: 8-bit weights, one
 float scale per matrix. --measure FILE: instead, the shipped policies' sizes, speed and flights.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
 import ctypes
 import hashlib
@@ -25,11 +23,16 @@ import time
 
 import numpy as np
 
-import env as quadenv
-import evaluate
-from controllers import pd, prevention
-from real_room import commanded, commanded_eval, sensors
-from real_room.residual import ResidualEnv
+import runs
+
+if __name__ == "__main__":
+    runs.start("tools.export")   # before env.py imports mujoco: a bad MUJOCO_GL is one line
+import env as quadenv  # noqa: E402
+import evaluate  # noqa: E402
+from controllers import pd, prevention  # noqa: E402
+from real_room import commanded, commanded_eval, sensors  # noqa: E402
+from real_room.residual import ResidualEnv  # noqa: E402
+from real_room.train import env_of  # noqa: E402
 
 HERE = runs.ROOT   # the repository
 C_SOURCES = os.path.join(HERE, "tools", "c")   # the fixed C, copied as it is
@@ -117,7 +120,7 @@ def checkpoint_text(agent, path, int8):
     kind = (f"{n['int8_bytes']:,} bytes as int8 (one float scale per matrix, float biases)"
             if int8 else f"{n['float_bytes']:,} bytes as float32")
     return (f"   checkpoint:   {shown} (sha256 {digest}...)\n"
-            + textwrap.fill(f"evaluate.make_env({kwargs})", 96, initial_indent="   environment:  ",
+            + textwrap.fill(f"real_room.train.env_of(dict({kwargs}))", 96, initial_indent="   environment:  ",
                             subsequent_indent=" " * 17) + "\n"
             f"   actor:        {' -> '.join(map(str, agent.actor.sizes))}, tanh hidden units, "
             f"{agent.actor.out} output (Fig. 4)\n"
@@ -187,9 +190,9 @@ def hold_params(e):
     residual = flown_by(e) == "hold"                      # TrackPD flies HoldPD's PID alone
     return (([("RESIDUAL_SCALE", e.scale, "u = clip(u_pd + RESIDUAL_SCALE a, -1, 1)")] if residual else [])
             + [("FLOW_VALID_AT", pd.flow_valid_at(e), "the flow deck's valid flag (pd.flow_valid_at)"),
-               ("GRAVITY", pd.GRAVITY, "m/s^2"), ("UPRIGHT_FLOOR", pd.UPRIGHT_FLOOR, "R22 where 1/R22 stops")]
+               ("GRAVITY", evaluate.GRAVITY, "m/s^2"), ("UPRIGHT_FLOOR", pd.UPRIGHT_FLOOR, "R22 where 1/R22 stops")]
             + [(f"HOLD_{k.upper()}", v, "pd.HOLD_PD") for k, v in pd.HOLD_PD.items()]
-            + [(f"PD_{k.upper()}", pd.PD[k], "pd.PD: the inner loop") for k in ("att_p", "att_d", "yaw_d")])
+            + [(f"PD_{k.upper()}", evaluate.PD[k], "evaluate.PD: the inner loop") for k in ("att_p", "att_d", "yaw_d")])
 
 
 def track_params(e):
@@ -198,7 +201,7 @@ def track_params(e):
              ("COMMAND_RESIDUAL", e.residual, "m/s, if > 0: prevent(command) + COMMAND_RESIDUAL a"),
              ("TRACK_GAIN", pd.TRACK_GAIN, "1/s: TrackPD's velocity loop"), ("MOVING", pd.MOVING, "m/s"),
              ("FUSE_KEEP", math.exp(-e.dt / pd.FUSE_TIME), f"fused velocity: exp(-DT / {pd.FUSE_TIME:g} s)"),
-             ("SEEN", pd.SEEN, "m: a ray reading less sees something")]
+             ("SEEN", evaluate.SEEN, "m: a ray reading less sees something")]
             + [(f"PREVENT_{k.upper()}", v, "prevention.PREVENTION") for k, v in prevention.PREVENTION.items()]
             + [("RAY_DIRECTIONS", prevention.ray_directions(e), "each ray's pointing (x, y, z), body frame")])
 
@@ -226,8 +229,8 @@ def flown_by(e):
 
 def load_agent(path):
     """(agent, its environment) of a checkpoint; one clear line if it is not one."""
-    agent = evaluate.load_agent(path)
-    e = evaluate.make_env(**agent.env_kwargs)
+    agent = evaluate.load_agent(path, env_of)
+    e = env_of(agent.env_kwargs)
     missing = [name for name in e.obs_extras if name not in MEMORY_BLOCKS]
     if missing:
         runs.fail(f"{path}: its memory input {missing[0]} has no C version here "
@@ -282,7 +285,7 @@ def c_policy(library, S, A):
 def table_iii_flights(agent, controller):
     """Survived or not, the 10 Table III test flights (evaluate.TEST_SEEDS on) of a controller; a
     commanded policy's each with the training pilot its seed draws (real_room/commanded.py)."""
-    e = evaluate.make_env(**agent.env_kwargs)
+    e = env_of(agent.env_kwargs)
     survived = [evaluate.run_episode(e, controller, evaluate.TEST_SEEDS + i, {"init": "test"})["survived"]
                 for i in range(TEST_FLIGHTS)]
     return {"survived": sum(survived), "of": len(survived),

@@ -9,8 +9,6 @@ that this file computes. A test holds every block equal to what it computes here
 in a block is typed by hand. A results file that is damaged or of the wrong shape is named in one
 line, and then nothing is written.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import glob
 import io
 import json
@@ -19,6 +17,7 @@ import os
 import numpy as np
 
 import evaluate
+import runs
 import figures
 from real_room import commanded_eval, stress
 
@@ -56,7 +55,6 @@ OPEN_QUESTIONS = {   # experiment (the paper's question it answers): our DDPG's 
     "ppo-paper": "paper", "ppo-improved": "improved",  # VI: PPO on the same MDP, our DDPG's budget
 }
 LAST_KEPT = ("paper", "paper-velocity", "paper-10m", "last")   # the paper's way: its last policy
-WALL_BAR = round(evaluate.WALL_SHARE * evaluate.EPISODES["wall"])   # wall flights contact-free of 50
 IN_CLASS_MINUTES = 5    # an exercise whose runs take at most this long on one core is run in class
 WALKTHROUGH_EXERCISES = [   # (number, question, its experiments) of WALKTHROUGH.md, part 3 on
     (1, "Does the paper's agent really fail?", ["paper"]),
@@ -174,10 +172,8 @@ def counts(summaries):
 
 
 def passes_bar(test, wall):
-    """The nominal bar (evaluate.BAR) on the test starts, and WALL_BAR wall flights contact-free."""
-    return evaluate.meets_bar(test["survived"], test["episodes"], test["mean_abs_roll_deg"],
-                              test["mean_abs_pitch_deg"], test["mean_abs_yaw_rate_dps"]) \
-        and wall["survived"] >= WALL_BAR
+    """The bar (evaluate.passes_bar) on the test starts and the wall flights."""
+    return evaluate.passes_bar(test, wall)
 
 
 def row_cells(results, name):
@@ -230,7 +226,7 @@ def departures_table(results, names=(DEPARTURE_REFERENCE, *DEPARTURES, "batch-25
 
 def kept_found_minutes(seed):
     """When a seed's kept policy was found: the first validation of the best score, minutes."""
-    return max(seed["validations"], key=runs.rank)["wall"] / 60
+    return runs.best(seed["validations"])["wall"] / 60
 
 
 def time_to_policy_table(result):
@@ -252,10 +248,7 @@ def time_to_policy_table(result):
 
 def passes_real_room_bar(best):
     """The nominal bar on Table III and every row of stress.REAL_ROOM_BAR."""
-    t = best["test"]
-    return evaluate.meets_bar(t["survived"], t["episodes"], t["mean_abs_roll_deg"], t["mean_abs_pitch_deg"],
-                              t["mean_abs_yaw_rate_dps"]) \
-        and all(best["stress"][c]["survived"] >= need for c, need in stress.REAL_ROOM_BAR.items())
+    return evaluate.passes_bar(best["test"]) and all(best["stress"][c]["survived"] >= need for c, need in stress.REAL_ROOM_BAR.items())
 
 
 def real_room_bar_table(result):
@@ -494,7 +487,7 @@ def seed_curves(ax, result, key, color, label, shipped=None):
         if not v:
             continue
         x, y = np.array([u["steps"] for u in v], float), np.array([u[key] for u in v], float)
-        kept = len(v) - 1 if result.get("experiment") in LAST_KEPT else v.index(max(v, key=runs.rank))
+        kept = len(v) - 1 if result.get("experiment") in LAST_KEPT else v.index(runs.best(v))
         ships = s["seed"] == shipped
         ax.plot(x, y, color=color, lw=2.0 if ships else 0.7, alpha=0.9,
                 label=(f"seed {s['seed']}: pretrained/{result['experiment']}.npz" if ships else label if k == 0 else None))
@@ -535,7 +528,7 @@ def report_figures(results):
     drawn["ablations.png"] = figure_bytes(fig)
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.4), squeeze=False, layout="constrained")
     for ax, (key, ylabel) in zip(axes[0], (("survived", "validation flights survived (of 10)"),
-                                            ("paper_return", "eq. (10) return per validation flight"))):
+                                            ("mean_paper_return", "eq. (10) return per validation flight"))):
         seed_curves(ax, results[BUG_REFERENCE], key, "0.6", "no bug (batch-256)")
         for k, bug in enumerate(sorted(BUGS, key=BUG_LETTERS.get)):
             seed_curves(ax, results[f"bug-{bug}"], key, plt.cm.tab10(k), f"bug {BUG_LETTERS[bug]}")

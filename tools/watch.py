@@ -6,8 +6,6 @@ MUJOCO_GL=egl); --coverage draws the rays of both sensor layouts near a corner (
 analogue of Fig. 3c, 3d). The controller is the agent of --run or --checkpoint (default:
 runs/latest, else the shipped policy), or --controller pd / random.
 """
-import runs  # noqa: I001  (first: it pins numpy's kernels before numpy loads)
-
 import argparse
 import os
 import sys
@@ -16,17 +14,18 @@ import warnings
 
 import numpy as np
 
+import runs
 
 if __name__ == "__main__":
-    runs.import_mujoco_or_exit("tools.watch")   # a bad MUJOCO_GL: one line, before any work
-import mujoco
+    runs.start("tools.watch")   # before mujoco loads: a bad MUJOCO_GL is one line
+import mujoco  # noqa: E402
 
-import env as quadenv
-import evaluate
-import figures
-from controllers import pd
-from real_room import sensors
-from real_room import world as quadworld
+import env as quadenv  # noqa: E402
+import evaluate  # noqa: E402
+import figures  # noqa: E402
+from real_room import sensors  # noqa: E402
+from real_room import world as quadworld  # noqa: E402
+from real_room.train import env_of  # noqa: E402
 
 # the viewer's camera tracks the drone from 5 m away and 30 deg above: the floor and walls behind it
 VIEWER_CAMERA = {"distance": 5.0, "elevation": -30.0, "azimuth": 135.0}   # m, deg, deg
@@ -110,7 +109,7 @@ def draw_rays(scene, env, ranges):
         start, way = env.data.site_xpos[site], env.data.site_xmat[site].reshape(3, 3)[:, 2]
         if scene.ngeom >= scene.maxgeom:
             return
-        color = [0.9, 0.1, 0.1, 1] if d < 1.0 else [0.1, 0.8, 0.2, 1] if d < pd.SEEN else [0.6, 0.6, 0.6, 0.4]
+        color = [0.9, 0.1, 0.1, 1] if d < 1.0 else [0.1, 0.8, 0.2, 1] if d < evaluate.SEEN else [0.6, 0.6, 0.6, 0.4]
         geom = scene.geoms[scene.ngeom]
         mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.zeros(9),
                             np.array(color, np.float32))
@@ -220,10 +219,10 @@ def play_in_viewer(make, env, scenario, name):
 def controller_and_env(args):
     """(factory(seed) -> controller, env, name) of --controller: the agent, the PD or random."""
     if args.controller == "agent":
-        path, _ = runs.find_checkpoint(args.checkpoint, args.run, evaluate.PRETRAINED)
-        agent = evaluate.load_agent(path)
+        path, _ = evaluate.find_checkpoint(args.checkpoint, args.run, evaluate.PRETRAINED)
+        agent = evaluate.load_agent(path, env_of)
         print(f"agent: {path}")
-        return (lambda seed: evaluate.agent_controller(agent)), evaluate.make_env(**agent.env_kwargs), "agent"
+        return (lambda seed: evaluate.agent_controller(agent)), env_of(agent.env_kwargs), "agent"
     return (evaluate.baseline_factory(args.controller), quadenv.QuadEnv(),
             args.controller)
 
@@ -242,7 +241,7 @@ def parse_args(argv=None):
                    help="test: Table III starts; wall: 1.5 m from a wall at 1 m/s")
     p.add_argument("--out", default=".", help="folder for coverage.png (default: here)")
     args = p.parse_args(argv)
-    if args.viewer and not runs.has_display():     # found before any work, not after it
+    if args.viewer and not evaluate.has_display():     # found before any work, not after it
         runs.fail("--viewer needs a display, and none was found (DISPLAY is not set)")
     if args.gif:
         open_renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8).close()
@@ -261,7 +260,7 @@ def main(argv=None):
             return play_in_viewer(make, env, args.scenario, name)
         seed = evaluate.TEST_SEEDS if args.scenario == "test" else evaluate.WALL_SEEDS
         if hasattr(env, "set_command"):   # commanded flight: the scripted pilot, at a wall and at a pillar
-            env = evaluate.make_env(**env.kwargs(), world=quadworld.World({"pillars": 1, "pillar_radius": 0.2}))
+            env = env_of(env.kwargs(), quadworld.World({"pillars": 1, "pillar_radius": 0.2}))
             env.world.pinned = [PILLAR]
             path = save_gif(make, env, seed, PILOT_START, args.gif, pilot=wall_then_pillar)
             print(f"wrote {path} ({name}: a pilot at the +x wall, then back at a pillar; rays red under 1 m)")
