@@ -254,7 +254,6 @@ class QuadEnv:
         self.observation_space = Box(*self._observation_bounds())
         low = 0.0 if action == "rotor" else -1.0
         self.action_space = Box(np.full(self.act_dim, low), np.ones(self.act_dim))
-        self._uses_u = reward == "improved" or "prev_action" in self.obs_extras
         self.np_random = None
         self.half_width = ROOM_HALF_WIDTH   # the walls' distance from the centre (a world may move them)
         self.t = 0
@@ -344,7 +343,7 @@ class QuadEnv:
         else:
             self._ctrl[:] = command
         # the command just sent, around hover, for the improved reward and the prev_action memory
-        u = [(c - HOVER_COMMAND) / self.authority for c in command] if self._uses_u else self._u_prev
+        u = [(c - HOVER_COMMAND) / self.authority for c in command]
         collided = unstable = False
         paper_inside = 0.0   # eq. (10) summed over the 0.01 s steps inside this decision
         for k in range(self.action_repeat):

@@ -233,22 +233,30 @@ def clock(seconds):
     return f"{m // 60}:{m % 60:02d}:{s:02d}"
 
 
+def kept_text(v):
+    """A validation in words: survived, in its world, tilt, yaw rate, its confirmation."""
+    world = f", {v['world_survived']}/{v['world_n']} in its world" if "world_survived" in v else ""
+    confirmed = (f"; confirmed on {v['confirm_n']} more: {v['confirm_survived']} survived, {v['confirm_wall']} "
+                 f"at the wall, {'passes' if v['confirmed'] else 'fails'}" if "confirmed" in v else "")
+    return (f"{v['survived']}/{v['episodes']} survived{world}, tilt {v['mean_abs_roll_deg'] + v['mean_abs_pitch_deg']:.1f} "
+            f"deg, yaw rate {v['mean_abs_yaw_rate_dps']:.0f} deg/s{confirmed}")
+
+
 class Run:
     """A run folder being written: log.csv (anew from the rows so far), train.log, the progress
     lines, the checkpoints and best.npz. The loop's counters are the loop's; it hands them here."""
 
     def __init__(self, out, cfg, program, rows=()):
-        self.out, self.cfg, self.program, self.rows = out, cfg, program, list(rows)
+        self.out, self.cfg, self.program, self.rows = out, cfg, program, []
         self.checkpoint = os.path.join(out, "checkpoint.npz")
         for stale in glob.glob(os.path.join(out, ".tmp_*")):   # left by a kill mid-write
             os.remove(stale)
-        self.log_file = open(os.path.join(out, "log.csv"), "w", newline="")
-        self.log = None
-        for row in self.rows:
+        self.log_file, self.log = open(os.path.join(out, "log.csv"), "w", newline=""), None
+        for row in rows:
             self.write_row(row)
         self.text_log = open(os.path.join(out, "train.log"), "a")
-        self.t0, self.last_report = time.perf_counter(), time.perf_counter()
-        self.t0_steps = int(self.rows[-1]["steps"]) if self.rows else 0
+        self.t0 = self.last_report = time.perf_counter()
+        self.t0_steps = int(rows[-1]["steps"]) if rows else 0
 
     def say(self, line):
         try:
@@ -259,49 +267,41 @@ class Run:
         self.text_log.flush()
 
     def write_row(self, row):
-        if self.log is None:        # the header: the first row's columns
+        """A row of log.csv (floats as repr, so that a resumed run compares bit for bit; the clock
+        to 0.01 s); the header is the first row's columns."""
+        row = {k: (f"{v:.2f}" if k == "wall_seconds" else repr(v)) if isinstance(v, float) else v for k, v in row.items()}
+        if self.log is None:
             self.log = csv.DictWriter(self.log_file, fieldnames=list(row))
             self.log.writeheader()
         self.log.writerow(row)
         self.log_file.flush()
+        self.rows.append(row)
 
     def episode_ended(self, row, validations):
-        """A row of log.csv (floats as repr, so that a resumed run compares bit for bit; the clock
-        to 0.01 s); a progress line every --report-every episodes, or 10 s."""
-        row = {k: f"{v:.2f}" if k == "wall_seconds" else repr(v) if isinstance(v, float) else v
-               for k, v in row.items()}
+        """The episode's row; a progress line every --report-every episodes, or 10 s."""
         self.write_row(row)
-        self.rows.append(row)
-        now = time.perf_counter()
-        if row["episode"] % self.cfg["report_every"] == 0 or now - self.last_report > REPORT_SECONDS:
+        if row["episode"] % self.cfg["report_every"] == 0 or time.perf_counter() - self.last_report > REPORT_SECONDS:
             self.say(self.progress_line(validations))
-            self.last_report = now
+            self.last_report = time.perf_counter()
 
     def keep_if_best(self, agent, validations):
         """best.npz when the last validation ranks above every earlier one, and its line."""
         v, kept = validations[-1], best(validations)
         if kept is v:
             agent.save(os.path.join(self.out, "best.npz"), meta={"validation": v, "config": self.cfg})
-        world = f", {v['world_survived']}/{v['world_n']} in its world" if "world_survived" in v else ""
-        confirmed = (f"; confirmed on {v['confirm_n']} more: {v['confirm_survived']} survived, "
-                     f"{v['confirm_wall']} at the wall, {'passes' if v['confirmed'] else 'fails'}"
-                     if "confirmed" in v else "")
-        self.say(f"validation at episode {v['episode']}: {v['survived']}/{v['episodes']} survived{world}, tilt "
-                 f"{v['mean_abs_roll_deg'] + v['mean_abs_pitch_deg']:.1f} deg, yaw rate "
-                 f"{v['mean_abs_yaw_rate_dps']:.0f} deg/s{confirmed} (best score {kept['score']:.2f}, "
+        self.say(f"validation at episode {v['episode']}: {kept_text(v)} (best score {kept['score']:.2f}, "
                  f"episode {kept['episode']})")
 
     def save(self, agent, state):
         """checkpoint.npz, atomically: the agent with its buffer, and the run's state (its config,
         counters, validations, log and generators) to continue bit for bit."""
-        for net in (agent.actor, agent.critic):
-            if not np.all(np.isfinite(net.theta)):
-                raise Diverged("parameters are not finite")
+        if not all(np.all(np.isfinite(net.theta)) for net in (agent.actor, agent.critic)):
+            raise Diverged("parameters are not finite")
         agent.save(self.checkpoint, buffer=True, meta=dict(state, config=self.cfg, log=self.rows))
 
     def finish(self, state, stopped):
         """The last lines: interrupted (130, 143) or done (0)."""
-        steps, wall = state["steps"], state["wall"]
+        steps, wall, kept = state["steps"], state["wall"], best(state["validations"])
         if stopped:
             self.say(f"interrupted at episode {state['episode']}, step {steps}: saved {self.checkpoint}; "
                      f"continue with: {command_of(self.program)} --resume {self.out}")
@@ -311,14 +311,10 @@ class Run:
         if steps < self.cfg["warmup"]:
             self.say(f"the run ended inside the warm-up ({steps:,} of {self.cfg['warmup']:,} steps): "
                      "nothing was learned; train for more episodes")
-        kept = best(state["validations"])
         if kept is not None:
-            confirmed = (f"; {kept['confirm_survived']}/{kept['confirm_n']} of the confirmation starts and "
-                         f"{kept['confirm_wall']}/{kept['confirm_n']} at the wall" if "confirmed" in kept else "")
             self.say(f"kept policy: best.npz from episode {kept['episode']}, step {kept['steps']:,}, "
-                     f"{clock(kept['wall'])} into the run ({kept['survived']}/{kept['episodes']} survived, "
-                     f"tilt {kept['mean_abs_roll_deg'] + kept['mean_abs_pitch_deg']:.1f} deg{confirmed}"
-                     f"{', passes the bar' if kept['passes'] else ', does not pass the bar'})")
+                     f"{clock(kept['wall'])} into the run ({kept_text(kept)}, "
+                     f"{'passes the bar' if kept['passes'] else 'does not pass the bar'})")
         return 0
 
     def diverged(self, error):

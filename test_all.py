@@ -1311,6 +1311,18 @@ def test_bad_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
     assert not os.path.exists(tmp_path / "x" / "config.json")
 
 
+@pytest.mark.parametrize("module, flags, words", [
+    ("real_room.commanded_eval", ["--flights", "0"], "argument --flights: must be an integer > 0, got 0"),
+    ("real_room.stress", ["--episodes", "-2"], "argument --episodes: must be an integer > 0, got -2"),
+    ("evaluate", ["--max-steps", "x"], "argument --max-steps: must be an integer > 0, got 'x'"),
+    ("tools.experiments", ["paper", "--jobs", "0"], "argument --jobs: must be an integer > 0, got 0"),
+    ("tools.bench", ["--steps", "0"], "argument --steps: must be an integer > 0, got 0")])
+def test_every_program_names_its_own_flag_in_the_one_line(capsys, module, flags, words):
+    assert importlib.import_module(module).main(flags) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+
+
 @pytest.mark.parametrize("flags, words", [
     (["--obs-extras", "flow_velocity,flow"], "--obs-extras: flow_velocity reads flow: give flow before it"),
     (["--obs-extras", "flow,flow_position"], "give flow_velocity before it"), (["--hold-weight", "-1"], "--hold-weight"),

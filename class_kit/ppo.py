@@ -110,7 +110,7 @@ def parse_args(argv=None):
     p.error = runs.fail
     p.add_argument("--presets", default="paper,improved", help="comma list of paper, improved")
     p.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="comma list of seeds")
-    p.add_argument("--minutes", type=float, help="the budget of every run (default: our DDPG's median run)")
+    p.add_argument("--minutes", type=runs.POSITIVE, help="the budget of every run (default: our DDPG's median run)")
     p.add_argument("--results-dir", default=os.path.join("runs", "results"),
                    help="where ppo-PRESET.json goes; the budget is read from results/")
     args = p.parse_args(argv)
@@ -121,8 +121,6 @@ def parse_args(argv=None):
         args.seed_list = [int(s) for s in args.seeds.split(",")]
     except ValueError:
         runs.fail(f"argument --seeds: a comma list of integers, got {args.seeds!r}")
-    if args.minutes is not None and not args.minutes > 0:
-        runs.fail(f"argument --minutes: must be > 0, got {args.minutes}")
     return args
 
 

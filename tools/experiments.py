@@ -216,7 +216,7 @@ def parse_args(argv=None):
     p.error = runs.fail
     p.add_argument("name", nargs="?", choices=EXPERIMENTS, help="the experiment to run")
     p.add_argument("--seeds", help="comma list of seeds (default: the experiment's own)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--jobs", type=runs.POSITIVE_INT, default=os.cpu_count() or 1,
                    help="runs at a time (default: one per core)")
     p.add_argument("--report", action="store_true",
                    help="write the results page of --results-dir (default: RESULTS.md of results/)")
@@ -227,8 +227,6 @@ def parse_args(argv=None):
     args.results_dir = args.results_dir or (COMMITTED if args.report else RESULTS_DIR)
     if not args.report and args.name is None:
         runs.fail(f"name an experiment ({', '.join(EXPERIMENTS)}) or give --report")
-    if args.jobs < 1:
-        runs.fail(f"argument --jobs: must be >= 1, got {args.jobs}")
     try:
         args.seed_list = ([int(s) for s in args.seeds.split(",")] if args.seeds
                           else list(EXPERIMENTS[args.name][1]) if args.name else [])
