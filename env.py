@@ -201,8 +201,9 @@ class QuadEnv:
                sensors report of the true readings; reward_terms(pos) -> its own reward terms
                (reward="improved"). None: the paper's room.
       sensors  names: the obs_extras blocks it makes; attach(env): then .sizes, .bounds (low list,
-               high list) and .scale of each block; reset() each episode; block(name, env, delta,
-               imu) -> the block's list. None: the paper's inputs and OBS_EXTRAS alone.
+               high list) and .scale of each block; reset() each episode; block(name, env, ranges,
+               delta, imu) -> the block's list; settings() -> what else rebuilds it (kwargs()
+               keeps it). None: the paper's inputs and OBS_EXTRAS alone.
     Either keeps state only within an episode."""
 
     def __init__(self, reward="paper", layout="a", max_steps=MAX_STEPS,
@@ -292,7 +293,7 @@ class QuadEnv:
         return {"reward": self.reward_kind, "layout": self.layout, "max_steps": self.max_steps,
                 "collision_penalty": self.collision_penalty, "action_repeat": self.action_repeat,
                 "action": self.action_kind, "obs_extras": list(self.obs_extras),
-                "hover_authority": self.authority}
+                "hover_authority": self.authority, **(self.sensors.settings() if self.sensors else {})}
 
     # ---- Gymnasium-style API
     def reset(self, seed=None, options=None):
@@ -408,7 +409,7 @@ class QuadEnv:
             delta = [x - y for x, y in zip(ranges, prev)]              # m, since the last decision
             own = {"prev_action": u, "range_delta": delta}            # u: the command just sent
             for e in self.obs_extras:
-                obs += own[e] if e in own else self.sensors.block(e, self, delta, imu)
+                obs += own[e] if e in own else self.sensors.block(e, self, ranges, delta, imu)
         self._seen_prev = ranges
         self._last_obs = np.array(obs, dtype=np.float64)   # kept: a diverged step reports the last finite one
         return self._last_obs

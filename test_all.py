@@ -1328,7 +1328,10 @@ def test_every_program_names_its_own_flag_in_the_one_line(capsys, module, flags,
     (["--obs-extras", "flow,flow_position"], "give flow_velocity before it"), (["--hold-weight", "-1"], "--hold-weight"),
     (["--preset", "robust", "--residual", "3"], "--residual: must be in [0, 2]"), (["--world", "mars"], "--world"),
     (["--residual", "0.1"], "--residual: needs --action hover"), (["--world-ramp", "-1"], "--world-ramp"),
-    (["--preset", "robust", "--reward", "commanded"], "--reward: commanded needs --obs-extras with command")])
+    (["--preset", "robust", "--reward", "commanded"], "--reward: commanded needs --obs-extras with command"),
+    (["--obs-extras", "flow,flow_velocity,hits", "--memory-time", "0"], "--memory-time: must be a number of seconds > 0"),
+    (["--obs-extras", "flow,flow_velocity,hits", "--sectors", "0"], "--sectors: must be an integer > 0"),
+    (["--obs-extras", "flow,hits"], "hits reads flow_velocity: give flow_velocity before it")])
 def test_bad_real_room_flags_give_one_line_and_status_2(tmp_path, capsys, flags, words):
     assert room.main(flags + ["--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -1483,7 +1486,9 @@ def test_shipped_models_are_their_presets_and_the_robust_outflies_the_improved_i
     for policy, given in ((agent, {"preset": "robust"}), (improved, {"reward": "improved"}),
                           (commanded, {"preset": "commanded"})):
         made_by = train.new_config(dict(given, seed=0), room.PLUG)   # python -m real_room.train --preset robust --seed 0
-        assert {k: policy.meta["config"][k] for k in room.PAPER} == {k: made_by[k] for k in room.PAPER}
+        newer = set(room.PAPER) - set(policy.meta["config"])           # settings it was made before: the memory's,
+        assert newer <= {"memory_time", "sectors"} and "hits" not in made_by["obs_extras"]   # unused without hits
+        assert {k: policy.meta["config"][k] for k in set(room.PAPER) - newer} == {k: made_by[k] for k in set(room.PAPER) - newer}
     assert make(**agent.env_kwargs).world is None      # kwargs: the paper's room
     survived = {}
     for name, policy in (("robust", agent), ("improved", improved)):
@@ -2417,12 +2422,15 @@ def c_memory(library, e):
     """(reset(), observe(base, prev_action, command=None) -> obs (S,)): the library's quad_memory
     functions on one struct quad_memory, laid out as quad_memory.h declares it."""
     n = e.n_ranges
+    takes, rays = (e.sensors.slots, len(e.sensors.rays)) if "hits" in e.obs_extras else (1, 1)
 
     class QuadMemory(ctypes.Structure):
         _fields_ = [("ranges_prev", ctypes.c_float * n), ("rate", ctypes.c_float * n),
                     ("flow_v", ctypes.c_float * 2), ("pos", ctypes.c_float * 2), ("z0", ctypes.c_float),
                     ("climb", ctypes.c_float), ("started", ctypes.c_int), ("z0_seen", ctypes.c_int),
-                    ("bias", ctypes.c_float * 3), ("R_prev", ctypes.c_float * 9), ("R_prev_seen", ctypes.c_int)]
+                    ("bias", ctypes.c_float * 3), ("R_prev", ctypes.c_float * 9), ("R_prev_seen", ctypes.c_int),
+                    ("hits", ctypes.c_float * (takes * rays * 2)), ("remembered", ctypes.c_int * (takes * rays)),
+                    ("decisions", ctypes.c_int)]
     m, lib = QuadMemory(), ctypes.CDLL(library)
     lib.quad_memory_reset.argtypes, lib.quad_memory_observe.argtypes = [ctypes.c_void_p], [ctypes.c_void_p] * 5
 
@@ -2568,7 +2576,7 @@ def test_quad_policy_memory_in_c_builds_the_observation_as_env_py_does_over_real
             assert gap.max() < 1e-5, f"{name}: input {gap.argmax()} is {gap.max():.2g} away from env.py"
 
 
-EVERY_BLOCK = ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb"]
+EVERY_BLOCK = ["prev_action", "range_delta", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb", "hits"]
 
 
 def every_block_export(folder):
@@ -2613,8 +2621,11 @@ def test_quad_memory_in_c_builds_every_memory_block_as_env_py_does_blind_or_seei
         built = [observe(seen[0], None)] + [observe(o, a) for o, a in zip(seen[1:], sent)]
         gap = np.abs(np.array(built) - np.array(seen)).max(axis=0)                    # (S,)
         assert gap.max() < 1e-5, f"input {gap.argmax()} is {gap.max():.2g} away from env.py"
-        blind += int(sum(o[-4] == 0.0 for o in seen))              # the flow deck's valid flag
-        assert np.ptp([o[-3:-1] for o in seen]) > 0.05 and np.ptp([o[-1] for o in seen]) > 0.05  # it moved
+        at = pd.hold_inputs_at(e)
+        blind += int(sum(o[at["valid"]] == 0.0 for o in seen))     # the flow deck's valid flag
+        way, climb, hits = ([o[i:i + n] for o in seen] for i, n in ((at["way"], 2), (at["climb"], 1),
+                                                                     (pd.block_at(e, "hits"), 16)))
+        assert np.ptp(way) > 0.05 and np.ptp(climb) > 0.05 and np.min(hits) < 2.5   # it moved, it saw something
     assert blind > 0                                                # and some readings were blind
 
 
@@ -2842,7 +2853,7 @@ def test_the_hold_flies_back_to_its_start_by_the_flow_deck_alone():
     assert farthest > 0.2 and back < 0.7 * farthest and np.linalg.norm(info["vel"]) < 0.1, (farthest, back)
 
 
-RESIDUAL_EXTRAS = ["prev_action", "range_delta", "range_rate", "flow", *pd.HOLD_INPUTS]
+RESIDUAL_EXTRAS = ["prev_action", "range_delta", "range_rate", *pd.HOLD_INPUTS]
 
 
 def residual_env(scale=0.5, obs_extras=RESIDUAL_EXTRAS, **kw):
@@ -3040,8 +3051,8 @@ class QuadHold(ctypes.Structure):        # struct quad_hold, as tools/c/quad_hol
 
 class QuadTrack(ctypes.Structure):       # struct quad_track, as tools/c/quad_track.h lays it out
     _fields_ = [("hold", QuadHold), ("ref", ctypes.c_float * 3), ("gyro", ctypes.c_float * 3),
-                ("late", ctypes.c_float * 2), ("v", ctypes.c_float * 2), ("gyro_seen", ctypes.c_int),
-                ("v_seen", ctypes.c_int)]
+                ("late", ctypes.c_float * 2), ("v", ctypes.c_float * 2), ("way", ctypes.c_float * 2),
+                ("gyro_seen", ctypes.c_int), ("fused", ctypes.c_int), ("braking", ctypes.c_int)]
 
 
 def c_controller(library, name, struct):
@@ -3180,14 +3191,15 @@ def commanded_flights(e, rng, decisions=150):
 
 
 def start_c_commanded(folder):
-    """Two commanded policies (untrained actors) exported, their compiles started: the preset's,
-    correcting the filter's setpoint by up to 0.5 m/s, and one without a residual (the agent alone
+    """Two commanded policies (untrained actors) exported, their compiles started: the preset's with
+    a memory of hits, correcting the filter's setpoint by up to 0.5 m/s, and one without a residual (the agent alone
     moves the command) that reads prev_action and range_delta too: {residual: (env, job)}; None
     without a C compiler."""
     if shutil.which("cc") is None:
         return None
-    exports, preset = {}, room.COMMANDED["obs_extras"]
-    for residual, extras in ((0.5, preset), (0.0, "prev_action,range_delta," + preset)):
+    exports, preset = {}, room.COMMANDED["obs_extras"].replace(",hits", "")
+    for residual, extras in ((0.5, preset + ",hits"), (0.0, "prev_action,range_delta," + preset)):   # the filter
+        # behind the first cuts by the memory of where the rays hit too
         e = commanded_env(residual=residual, obs_extras=extras)
         (folder / str(residual)).mkdir()
         exports[residual] = e, residual_export(e, folder / str(residual), ("quad_hold.c", "quad_memory.c",
@@ -3412,9 +3424,30 @@ def test_the_pd_flies_the_command_and_holds_at_zero():
     assert info["vel"][:2] @ heading == pytest.approx(1.0, abs=0.25) and abs(info["vel"][2]) < 0.2
     e.set_command([0.0, 0.0, 0.0])
     e.step(np.zeros(3))
-    for _ in range(150):                       # then 3 s at zero: it stops and stays
+    for _ in range(150):                       # then 3 s at zero: it stops ...
         obs, _, crashed, _, info = e.step(np.zeros(3))
-    assert np.linalg.norm(info["vel"]) < 0.2 and not crashed
+    assert np.linalg.norm(info["vel"]) < 0.2 and not crashed and not e.track.braking
+    stopped, held = info["pos"][:2].copy(), e.track.ref[:2].copy()
+    for _ in range(250):                       # ... and holds where it stopped, 5 s on
+        obs, _, crashed, _, info = e.step(np.zeros(3))
+    assert np.linalg.norm(info["pos"][:2] - stopped) < 0.4 and np.array_equal(e.track.ref[:2], held)
+
+
+def test_at_a_zero_stick_the_hold_comes_back_to_its_start():
+    """Table III starts move at up to about 1 m/s: the hold brakes and flies back to the start by its
+    own way, the fused velocity integrated with no leak (where the old one forgot over 5 s). That
+    way is the flow deck's velocity, noise and all: about 0.3 m per axis in 10 s at 3 m."""
+    e = commanded_env(residual=0.0)
+    for seed in range(3):
+        obs, info = e.reset(seed=7000 + seed, options={"init": "test", "command": [0, 0, 0]})
+        start, far = info["pos"].copy(), 0.0
+        for _ in range(500):                   # 10 s
+            obs, _, crashed, _, info = e.step(np.zeros(3))
+            far = max(far, np.linalg.norm(e.track.way))
+        moved = info["pos"][:2] - start[:2]
+        assert not crashed and not e.track.braking and np.array_equal(e.track.ref[:2], [0, 0])   # the start's
+        assert np.linalg.norm(e.track.way) < 0.15 < far, (seed, far)      # it went, and came back by its way
+        assert np.linalg.norm(e.track.way - moved) < 0.6                  # its way, as the flow deck's noise lets it
 
 
 @pytest.mark.parametrize("speed", [1.0, 2.0])
@@ -3450,6 +3483,30 @@ def test_a_commanded_residual_of_zero_action_flies_as_the_filter_does():
     corrected.set_command([0.0, 0.0, 0.0])
     corrected.step(np.zeros(3))                # the stick let go: the hold's, no correction
     assert corrected.setpoint(a).tolist() == corrected.setpoint(np.zeros(3)).tolist() == [0.0, 0.0, 0.0]
+
+
+def test_the_memory_of_hits_keeps_a_pillar_the_rays_no_longer_see_where_it_is_and_then_forgets_it():
+    """Flying across in front of a pillar: once no ray sees it, the nearest remembered hit in its
+    sector is its surface, carried along by the flow deck's dead reckoning, until memory_time."""
+    e = commanded_env(world={"pillars": 1, "pillar_radius": 0.2}, obs_extras=room.COMMANDED["obs_extras"] + ",hits",
+                      memory_time=2.0, residual=0.0)
+    e.world.pinned = [[1.5, -1.5]]                                 # 1.3 m ahead of the start, surface to centre
+    obs, info = e.reset(seed=1, options={"pos": [0.0, -1.5, 2.5], **STILL, "quat": LEVEL, "command": [0.0, 0.8, 0.0]})
+    at, s, step = pd.block_at(e, "hits"), e.sensors, 2 * math.pi / 16
+    assert obs[at] == pytest.approx(1.3, abs=0.02) and np.all(np.delete(obs[at:at + 16], 0) == 3.0)   # ahead, by hand
+    unseen = 0
+    for _ in range(150):                                          # 3 s to the left at 0.8 m/s
+        obs, _, crashed, _, info = e.step(np.zeros(3))
+        gap = np.array([1.5, -1.5]) - info["pos"][:2]             # to the pillar's centre (yaw 0: heading = world)
+        sector = round(math.atan2(gap[1], gap[0]) / step) % 16
+        if min(obs[15 + np.array(s.rays)]) > 2.9 and np.linalg.norm(gap) - 0.2 < 2.5:   # no ray sees it, in reach
+            unseen += 1
+            assert obs[at + sector] == pytest.approx(np.linalg.norm(gap) - 0.2, abs=0.3), info["pos"]
+    assert unseen > 10 and not crashed
+    e.set_command([0.0, 0.0, 0.0])
+    for _ in range(round(2.0 / e.dt) + s.slots):                 # memory_time s and more, unseen
+        obs, *_ = e.step(np.zeros(3))
+    assert min(obs[15 + np.array(s.rays)]) > 2.9 and np.all(obs[at:at + 16] == 3.0)   # forgotten
 
 
 def test_a_pilot_can_pin_a_pillar_and_the_world_draws_the_rest():

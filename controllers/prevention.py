@@ -38,19 +38,18 @@ def stopping_speed(d, k=PREVENTION):
     return math.sqrt((a * tau) ** 2 + 2 * a * max(d - k["margin"], 0.0)) - a * tau
 
 
-def prevent(setpoint, ranges, directions, height):
+def prevent(setpoint, ranges, directions, height, k=PREVENTION):
     """setpoint (3,) m/s (forward, left, up) with its speed toward each ray's obstacle capped:
     ranges (n,) m as the sensors report them, directions (n, 3) (ray_directions); and its climb
     capped below PREVENTION's ceiling, height m being the flow deck's (None: blind, no climb at
-    all), as flow-deck flight keeps within the deck's reach. Two passes, since a cut along one ray
-    can raise the speed toward another."""
+    all), as flow-deck flight keeps within the deck's reach; k: the filter's numbers. Two passes,
+    since a cut along one ray can raise the speed toward another."""
     v = np.array(setpoint, float)
-    k = PREVENTION
-    v[2] = min(v[2], 0.0 if height is None else stopping_speed(k["margin"] + k["ceiling"] - height))
+    v[2] = min(v[2], 0.0 if height is None else stopping_speed(k["margin"] + k["ceiling"] - height, k))
     for _ in range(2):
         for d, u in zip(ranges, directions):
             if d < SEEN:
-                excess = v @ u - stopping_speed(d)
+                excess = v @ u - stopping_speed(d, k)
                 if excess > 0:
                     v -= excess * u
     return v

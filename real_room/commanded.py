@@ -202,13 +202,19 @@ def as_is(env):
     return lambda obs: np.zeros(3)
 
 
-def filtered(env):
-    """The rule-based filter (controllers/prevention.py) on the command, as an action of env."""
+def filtered(env, k=prevention.PREVENTION):
+    """The rule-based filter (controllers/prevention.py, with the numbers k) on the command, as an
+    action of env; the remembered hits ("hits", real_room/sensors.py) are rays of it too."""
     directions, flow = prevention.ray_directions(env), pd.block_at(env, "flow")
-    at, n = env.command_at, env.n_ranges
+    rays = [(15, env.n_ranges)]                              # (where in obs, how many): the rays
+    if "hits" in env.obs_extras:                             # and each sector's nearest remembered hit
+        rays.append((pd.block_at(env, "hits"), env.sensors.sectors))
+        directions = np.concatenate([directions, env.sensors.sector_pointing])
+    at = env.command_at
 
     def act(obs):
         command, (_, _, h, valid) = obs[at:at + 3], obs[flow:flow + 4]
         height = h * obs[8] if valid else None               # the deck's height, made vertical by R_22
-        return (prevention.prevent(command, obs[15:15 + n], directions, height) - command) / SETPOINT_REACH
+        ranges = np.concatenate([obs[i:i + n] for i, n in rays])
+        return (prevention.prevent(command, ranges, directions, height, k) - command) / SETPOINT_REACH
     return act

@@ -40,6 +40,11 @@ ROWS = {
     "pillar at 1 m/s": (12.0, {"pillars": 1, "pillar_radius": 0.2}, "pillar"),
     "sticks, 4 pillars": (40.0, {"pillars": 4}, None),
     "sticks, rough air": (40.0, {"pillars": 4, **ROUGH}, None),
+    "hover, 8 pillars": (20.0, {"pillars": 8}, None),
+    "sticks, 8 pillars": (40.0, {"pillars": 8}, None),
+    "sticks, room 6 x 6 m": (40.0, {"room": 3.0}, None),
+    "sticks, room 14 x 14 m": (40.0, {"room": 7.0}, None),
+    "sticks, wind 4 m/s": (40.0, {"wind": 4.0}, None),
 }
 CONTROLLERS = ("pd", "filter", "policy")
 
@@ -194,7 +199,7 @@ def cell_text(cell, row):
     """'20/20, closest 0.45 m': the numbers the row asks for (hover: drift and speed; 30 deg: the
     speed along the wall; sticks: RMSE and yaw rate), here and in RESULTS.md."""
     parts = [f"{cell['contact_free']}/{cell['flights']}"]
-    if row == "hover":
+    if row.startswith("hover"):
         parts.append(f"drift {cell['drift_m']:.2f} m, {cell['mean_speed']:.2f} m/s")
     if "closest_m" in cell:
         parts.append(f"closest {cell['closest_m']:.2f} m")

@@ -3,8 +3,11 @@ velocity over the floor it gives, the way and the climb it says the drone has ma
 start, and each rangefinder's smoothed rate (obs_extras "flow", "flow_velocity",
 "flow_position", "flow_climb", "range_rate"; the robust preset has them all); and the pilot's
 command, (forward, left, up) m/s in the heading frame (obs_extras "command",
-real_room/commanded.py). The flow velocity leaves out the gyro's bias, estimated as the
-attitude estimate sees it (body_rate).
+real_room/commanded.py); and a memory of where the horizontal rays hit ("hits"): each take of
+their hits every MEMORY_EVERY decisions, carried along by dead reckoning on the flow velocity and
+forgotten after memory_time s, read as the nearest remembered hit in each of `sectors` directions
+around the heading. The flow velocity leaves out the gyro's bias, estimated as the attitude
+estimate sees it (body_rate).
 
 QuadEnv(obs_extras=..., sensors=Sensors(obs_extras)) calls a Sensors object at reset and at each
 observation, and nowhere else (the interface is QuadEnv's docstring); env.py never imports this
@@ -12,15 +15,24 @@ file, and real_room/train.py's env_of builds the Sensors an environment's obs_ex
 """
 import math
 
-import env as quadenv
+import numpy as np
 
-NAMES = ("command", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb")
-NEEDS = {"flow_velocity": "flow", "flow_position": "flow_velocity", "flow_climb": "flow"}   # block: what it reads
+import env as quadenv
+from controllers import prevention
+from evaluate import SEEN
+
+NAMES = ("command", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb", "hits")
+NEEDS = {"flow_velocity": "flow", "flow_position": "flow_velocity", "flow_climb": "flow",
+         "hits": "flow_velocity"}   # block: what it reads
 COMMAND_LIMIT = (2.0, 0.5)   # m/s: a pilot's command, (forward, left) at most 2 m/s across, up within 0.5
 RANGE_RATE_TIME = 0.1   # s, "range_rate" and "flow_velocity" are low-passed over 0.1 s
 HOLD_TIME = 5.0         # s, "flow_position" forgets over 5 s, so a gyro bias cannot run it away
 BIAS_TIME = 2.0         # s, the gyro's bias is the gyro less R's turn averaged over 2 s (an
                         # assumption: the attitude estimator's bias tracking, as a complementary filter's)
+MEMORY_TIME = 4.0       # s, "hits" forgets a take of the rays' hits after this (memory_time)
+SECTORS = 16            # "hits": the nearest remembered hit in each of this many directions (sectors)
+MEMORY_EVERY = 5        # decisions between two takes of the horizontal rays' hits
+HORIZONTAL = 0.5        # a ray whose pointing's z is under this (body frame) is horizontal: "hits" keeps it
 
 # The optical-flow deck ("flow"): a downward camera and a time-of-flight ranger under the drone,
 # as Bitcraze's Flow deck v2 carries them (PixArt PMW3901, ST VL53L1x). It reports the flow of
@@ -87,12 +99,22 @@ def heading_frame(pos, R):
 class Sensors:
     """The blocks of NAMES that obs_extras asks for, and their state within an episode."""
 
-    def __init__(self, obs_extras):
+    def __init__(self, obs_extras, memory_time=MEMORY_TIME, sectors=SECTORS):
         extras = list(obs_extras)
         for name, needs in NEEDS.items():
             if name in extras and needs not in extras[:extras.index(name)]:
                 raise ValueError(f"obs_extras: {name} reads {needs}: give {needs} before it")
         self.names = NAMES              # the blocks it can make
+        self.remembers = "hits" in extras
+        if self.remembers and not 0 < memory_time < math.inf:
+            raise ValueError(f"memory_time: must be a number of seconds > 0, got {memory_time!r}")
+        if self.remembers and not (int(sectors) == sectors and sectors > 0):
+            raise ValueError(f"sectors: must be an integer > 0, got {sectors!r}")
+        self.memory_time, self.sectors = float(memory_time), int(sectors)
+
+    def settings(self):
+        """What rebuilds these sensors, beyond obs_extras: the memory's, where it is asked for."""
+        return {"memory_time": self.memory_time, "sectors": self.sectors} if self.remembers else {}
 
     def attach(self, env):
         """Sizes, bounds (low list, high list) and scales of the blocks for env (its ranges
@@ -103,7 +125,8 @@ class Sensors:
         self.R, self.qpos, self.qvel = d.xmat[env.model.body("quad").id], d.qpos, d.qvel
         self.n = n
         self.sizes = {"command": 3, "range_rate": n, "flow": len(FLOW_INVALID), "flow_velocity": 2,
-                      "flow_position": 2, "flow_climb": 1}
+                      "flow_position": 2, "flow_climb": 1, "hits": self.sectors}
+        self.attach_memory(env)
         far = 2 * FLOW_VELOCITY_LIMIT * env.dt / (1 - self.keep_pos)   # m: the leak bounds flow_position
         rate = quadenv.RANGE_CUTOFF / env.dt                   # m/s: a whole range in one decision
         across, up = COMMAND_LIMIT
@@ -113,9 +136,11 @@ class Sensors:
                                 [FLOW_MAX_RATE, FLOW_MAX_RATE, FLOW_MAX_HEIGHT * 1.1, 1.0]),
                        "flow_velocity": ([-FLOW_VELOCITY_LIMIT] * 2, [FLOW_VELOCITY_LIMIT] * 2),
                        "flow_position": ([-far] * 2, [far] * 2),
-                       "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1])}
+                       "flow_climb": ([-FLOW_MAX_HEIGHT * 1.1], [FLOW_MAX_HEIGHT * 1.1]),
+                       "hits": ([0.0] * self.sectors, [quadenv.RANGE_CUTOFF] * self.sectors)}
         self.scale = {"command": [across, across, up], "range_rate": [1.0] * n, "flow": [1.0, 1.0, FLOW_MAX_HEIGHT, 1.0],
-                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0]}
+                      "flow_velocity": [1.0, 1.0], "flow_position": [1.0, 1.0], "flow_climb": [1.0],
+                      "hits": [quadenv.RANGE_CUTOFF] * self.sectors}
         self.command = [0.0, 0.0, 0.0]   # the pilot's (real_room/commanded.py sets it), not the episode's
         self.reset()
 
@@ -127,12 +152,29 @@ class Sensors:
         self.pos = [0.0, 0.0]          # flow_position: at the start
         self.z0, self.climb = None, 0.0  # flow_climb: no height seen yet
         self.bias, self.R_prev = [0.0, 0.0, 0.0], None   # the gyro's bias: none known, no turn seen yet
+        self.hits = np.zeros((self.slots, len(self.rays), 2))   # m, world frame, from the drone: nothing
+        self.remembered = np.zeros((self.slots, len(self.rays)), bool)   # remembered yet
+        self.decisions = 0
 
-    def block(self, name, env, delta, imu):
-        """One block of the observation, a list; delta (n floats): each range's change since the
-        last decision, imu (6 floats): the accelerometer and gyro as reported."""
+    def attach_memory(self, env):
+        """"hits": the horizontal rays (their index in obs order, their site and pointing in the
+        body frame), the takes it keeps, and the sectors' pointing in the heading frame (S, 3)."""
+        m, rays, pointing = env.model, quadenv.LAYOUTS[env.layout], prevention.ray_directions(env)
+        self.rays = [k for k, u in enumerate(pointing) if abs(u[2]) < HORIZONTAL]
+        self.offsets = np.array([m.site_pos[m.site(rays[k]).id] for k in self.rays])          # (R, 3) m
+        self.pointing = np.array([pointing[k] for k in self.rays])                              # (R, 3)
+        self.slots = math.ceil(self.memory_time / (MEMORY_EVERY * env.dt))
+        angles = np.arange(self.sectors) * 2 * math.pi / self.sectors      # sector 0 straight ahead
+        self.sector_pointing = np.stack([np.cos(angles), np.sin(angles), np.zeros(self.sectors)], axis=1)
+
+    def block(self, name, env, ranges, delta, imu):
+        """One block of the observation, a list; ranges (n floats) as reported, delta (n floats):
+        each range's change since the last decision, imu (6 floats): the accelerometer and gyro as
+        reported."""
         if name == "command":                          # the pilot's stick as it stands now
             return list(self.command)
+        if name == "hits":                             # where the horizontal rays hit, remembered
+            return self.remember(ranges)
         if name == "flow":                             # a sensor, one decision late
             now = self.flow_now(env)
             self.seen, self.flow = (now if self.flow is None else self.flow), now
@@ -160,6 +202,30 @@ class Sensors:
         keep, dt = self.keep, self.dt                  # "range_rate": m/s, low-passed, so that
         self.rate = [keep * r + (1 - keep) * d / dt for r, d in zip(self.rate, delta)]  # noise averages out
         return self.rate
+
+    def remember(self, ranges):
+        """"hits": every take moved by the flow velocity's dead reckoning (the drone moved, so they
+        moved the other way); a take of the horizontal rays' hits every MEMORY_EVERY decisions, over
+        the oldest (a take lasts memory_time s); then the nearest remembered hit in each sector
+        around the heading (S floats), RANGE_CUTOFF where none is."""
+        R = np.array(self.R).reshape(3, 3)
+        moved = R[:2, :2] @ np.array(self.flow_v)                 # m/s, world frame: (R v)_x, (R v)_y
+        self.hits -= self.dt * moved
+        if self.decisions % MEMORY_EVERY == 0:
+            take = (self.decisions // MEMORY_EVERY) % self.slots
+            d = np.array(ranges)[self.rays]
+            self.hits[take] = ((self.offsets + d[:, None] * self.pointing) @ R.T)[:, :2]   # site + d u, world
+            self.remembered[take] = d < SEEN
+        self.decisions += 1
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        x, y = self.hits[self.remembered].T
+        forward, left = math.cos(yaw) * x + math.sin(yaw) * y, -math.sin(yaw) * x + math.cos(yaw) * y   # heading frame
+        # sector i holds the bearings within half a sector of i sectors to the left: the rays (every
+        # 45 deg) point into the middle of one, not at a border that rounding would move them over
+        sector = np.floor(np.arctan2(left, forward) * (self.sectors / (2 * math.pi)) + 0.5).astype(int) % self.sectors
+        nearest = np.full(self.sectors, quadenv.RANGE_CUTOFF)
+        np.minimum.at(nearest, sector, np.hypot(forward, left))
+        return nearest.tolist()
 
     def track_bias(self, gyro):
         """The gyro's bias estimate moves on: the gyro (3 floats) less the rate R turned at since

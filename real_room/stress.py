@@ -55,7 +55,7 @@ REAL_ROOM_BAR = {**{c: 19 for c in SINGLE}, "pillars 8": 19, "room 6 x 6 m": 19,
                  "all of the above": 18}   # the real-room policy's bar: contact-free flights of 20
 PRETRAINED = os.path.dirname(evaluate.PRETRAINED)
 SHIPPED = {"improved": evaluate.PRETRAINED, "robust": os.path.join(PRETRAINED, "robust.npz")}
-HOLD_ENV = {"obs_extras": ["flow", *pd.HOLD_INPUTS]}   # what the hold reads; its rotor commands, 100 Hz
+HOLD_ENV = {"obs_extras": list(pd.HOLD_INPUTS)}   # what the hold reads; its rotor commands, 100 Hz
 CONTROLLERS = ("agent", "pd", "hold", "random")
 TEXT = {**figures.CONTROLLER_TEXT, "hold": "the flow deck's hold alone (HoldPD)"}
 

@@ -32,6 +32,8 @@ SETTINGS = {   # name: (its value in the paper's and the improved preset, help)
     "residual": (0.0, "the agent's action corrects a hand-written controller by up to this much: of u on each "
                       "rotor, on the flow deck's hold (controllers/pd.py: HoldPD); with reward commanded, m/s "
                       "on the rule-based filter's setpoint (controllers/prevention.py); 0: the agent flies alone"),
+    "memory_time": (sensors.MEMORY_TIME, "obs_extras hits: seconds a take of the rays' hits is remembered"),
+    "sectors": (sensors.SECTORS, "obs_extras hits: the directions around the heading it gives the nearest hit in"),
 }
 PAPER, IMPROVED = ({**train.PRESETS[p], **{k: v[0] for k, v in SETTINGS.items()}} for p in ("paper", "improved"))
 # robust flight in a real room: the flow deck's hand-written hold (controllers/pd.py: HoldPD) flies,
@@ -70,10 +72,11 @@ def env_of(kwargs, world=None):
     "commanded", commanded flight (CommandedEnv; its residual corrects the filter's setpoint)."""
     kwargs = dict(kwargs)
     residual, commanded = kwargs.pop("residual", 0.0), kwargs.get("reward") == "commanded"
+    memory = {k: kwargs.pop(k) for k in ("memory_time", "sectors") if k in kwargs}
     if commanded:
         kwargs["reward"] = "improved"       # its own reward replaces this one
     extras = kwargs.get("obs_extras", ())
-    more = sensors.Sensors(extras) if set(extras) - set(quadenv.OBS_EXTRAS) else None
+    more = sensors.Sensors(extras, **memory) if set(extras) - set(quadenv.OBS_EXTRAS) else None
     env = quadenv.QuadEnv(**kwargs, world=world, sensors=more)
     return CommandedEnv(env, residual) if commanded else ResidualEnv(env, residual) if residual else env
 
@@ -84,7 +87,8 @@ def make_env(cfg, nominal=False):
     ranges = quadworld.WORLDS["nominal" if nominal else cfg["world"]]
     hold = 0.0 if nominal else cfg["hold_weight"]
     world = quadworld.World(ranges, hold) if ranges or hold else None
-    return env_of(dict(train.env_kwargs(cfg), residual=cfg["residual"]), world)
+    return env_of(dict(train.env_kwargs(cfg), residual=cfg["residual"], memory_time=cfg["memory_time"],
+                       sectors=cfg["sectors"]), world)
 
 
 def score(v, agent, cfg):

@@ -49,7 +49,7 @@ MEMORY_BLOCKS = {   # the blocks tools/c/quad_memory.c builds (at QUAD_<NAME>_AT
     "prev_action": "env.py", "range_delta": "env.py", "command": "real_room/sensors.py",
     "range_rate": "real_room/sensors.py", "flow": "real_room/sensors.py",
     "flow_velocity": "real_room/sensors.py", "flow_position": "real_room/sensors.py",
-    "flow_climb": "real_room/sensors.py"}
+    "flow_climb": "real_room/sensors.py", "hits": "real_room/sensors.py"}
 
 
 # ---- the numbers of an export
@@ -182,7 +182,19 @@ def memory_params(e):
         ("POS_KEEP", math.exp(-e.dt / sensors.HOLD_TIME),
          f"flow_position's leak: exp(-DT / {sensors.HOLD_TIME:g} s)"),
         ("BIAS_KEEP", math.exp(-e.dt / sensors.BIAS_TIME),
-         f"the gyro bias's low pass: exp(-DT / {sensors.BIAS_TIME:g} s)")]
+         f"the gyro bias's low pass: exp(-DT / {sensors.BIAS_TIME:g} s)")] + (hits_params(e) if "hits" in e.obs_extras else [])
+
+
+def hits_params(e):
+    """The hits block's: its takes, rays and sectors, and each horizontal ray's place, site and pointing."""
+    s = e.sensors
+    return [("HITS_TAKES", s.slots, f"takes kept: {s.memory_time:g} s of one every MEMORY_EVERY decisions"),
+            ("HITS_RAYS", len(s.rays), "the horizontal rays"), ("HITS_SECTORS", s.sectors, "directions around the heading"),
+            ("MEMORY_EVERY", sensors.MEMORY_EVERY, "decisions between two takes"),
+            ("HITS_SEEN", evaluate.SEEN, "m: a ray reading less sees something"),
+            ("RANGE_CUTOFF", quadenv.RANGE_CUTOFF, "m: what a sector with no hit reads"),
+            ("HITS_RAY_INDEX", s.rays, "each one's place among the rays"),
+            ("HITS_SITES", s.offsets, "m, body frame"), ("HITS_POINTING", s.pointing, "body frame")]
 
 
 def hold_params(e):
@@ -200,10 +212,14 @@ def track_params(e):
     return ([("SETPOINT_REACH", commanded.SETPOINT_REACH, "m/s: setpoint = command + SETPOINT_REACH a, or"),
              ("COMMAND_RESIDUAL", e.residual, "m/s, if > 0: prevent(command) + COMMAND_RESIDUAL a"),
              ("TRACK_GAIN", pd.TRACK_GAIN, "1/s: TrackPD's velocity loop"), ("MOVING", pd.MOVING, "m/s"),
-             ("FUSE_KEEP", math.exp(-e.dt / pd.FUSE_TIME), f"fused velocity: exp(-DT / {pd.FUSE_TIME:g} s)"),
+             ("FUSE_WEIGHT", 1 - math.exp(-e.dt / pd.FUSE_TIME), f"fused velocity, in the end: 1 - exp(-DT / {pd.FUSE_TIME:g} s)"),
+             ("SINK", pd.SINK, "m/s: blind, with no floor in the down ray's reach"),
+             ("STOPPED", pd.STOPPED, "m/s: let go, braking ends under this"),
              ("SEEN", evaluate.SEEN, "m: a ray reading less sees something")]
             + [(f"PREVENT_{k.upper()}", v, "prevention.PREVENTION") for k, v in prevention.PREVENTION.items()]
-            + [("RAY_DIRECTIONS", prevention.ray_directions(e), "each ray's pointing (x, y, z), body frame")])
+            + [("RAY_DIRECTIONS", prevention.ray_directions(e), "each ray's pointing (x, y, z), body frame")]
+            + ([("SECTOR_POINTING", e.sensors.sector_pointing, "hits: each sector's pointing, heading frame")]
+               if "hits" in e.obs_extras else []))
 
 
 def params_text(agent, e, path, int8):

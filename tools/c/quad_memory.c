@@ -23,6 +23,12 @@ void quad_memory_reset(struct quad_memory *m)
     for (int i = 0; i < 9; i++)
         m->R_prev[i] = 0.0f;
     m->R_prev_seen = 0;                     /* and no turn seen yet */
+    for (int t = 0; t < QUAD_MEMORY_TAKES; t++)
+        for (int k = 0; k < QUAD_MEMORY_HIT_RAYS; k++) {
+            m->hits[t][k][0] = m->hits[t][k][1] = 0.0f;
+            m->remembered[t][k] = 0;        /* hits: nothing remembered yet */
+        }
+    m->decisions = 0;
 }
 
 #ifdef QUAD_PREV_ACTION_AT
@@ -145,6 +151,56 @@ static void flow_climb_block(struct quad_memory *m, const float R[9], const floa
 }
 #endif
 
+#ifdef QUAD_HITS_AT
+#define PI 3.14159265358979f   /* the C99 <math.h> has no M_PI */
+static const int HIT_RAYS[QUAD_HITS_RAYS] = {QUAD_HITS_RAY_INDEX};     /* among the rays, obs order */
+static const float HIT_SITES[3 * QUAD_HITS_RAYS] = {QUAD_HITS_SITES};  /* m, body frame */
+static const float HIT_POINTING[3 * QUAD_HITS_RAYS] = {QUAD_HITS_POINTING};
+
+/* hits (Sensors.remember): every take moved by flow_velocity's dead reckoning, the drone having
+   moved; a take of the horizontal rays' hits (site + d u, turned into the world by R) every
+   QUAD_MEMORY_EVERY decisions over the oldest; then the nearest remembered hit in each of
+   QUAD_HITS_SECTORS sectors around the heading, RANGE_CUTOFF where none is */
+static void hits_block(struct quad_memory *m, const float R[9], const float ranges[QUAD_MEMORY_RANGES],
+                       float nearest[QUAD_HITS_SECTORS])
+{
+    float moved[2] = {R[0] * m->flow_v[0] + R[1] * m->flow_v[1], R[3] * m->flow_v[0] + R[4] * m->flow_v[1]};
+    float yaw = atan2f(R[3], R[0]), c = cosf(yaw), s = sinf(yaw);
+
+    for (int t = 0; t < QUAD_MEMORY_TAKES; t++)
+        for (int k = 0; k < QUAD_MEMORY_HIT_RAYS; k++)
+            for (int j = 0; j < 2; j++)
+                m->hits[t][k][j] -= QUAD_DT * moved[j];
+    if (m->decisions % QUAD_MEMORY_EVERY == 0) {
+        int take = (m->decisions / QUAD_MEMORY_EVERY) % QUAD_MEMORY_TAKES;
+
+        for (int k = 0; k < QUAD_MEMORY_HIT_RAYS; k++) {
+            float d = ranges[HIT_RAYS[k]], body[3];
+
+            for (int j = 0; j < 3; j++)
+                body[j] = HIT_SITES[3 * k + j] + d * HIT_POINTING[3 * k + j];
+            for (int j = 0; j < 2; j++)
+                m->hits[take][k][j] = R[3 * j] * body[0] + R[3 * j + 1] * body[1] + R[3 * j + 2] * body[2];
+            m->remembered[take][k] = d < QUAD_HITS_SEEN;
+        }
+    }
+    m->decisions++;
+    for (int i = 0; i < QUAD_HITS_SECTORS; i++)
+        nearest[i] = QUAD_RANGE_CUTOFF;
+    for (int t = 0; t < QUAD_MEMORY_TAKES; t++)
+        for (int k = 0; k < QUAD_MEMORY_HIT_RAYS; k++) {
+            const float *p = m->hits[t][k];
+            float forward = c * p[0] + s * p[1], left = -s * p[0] + c * p[1];      /* heading frame */
+            int i = (int)floorf(atan2f(left, forward) * (QUAD_HITS_SECTORS / (2.0f * PI)) + 0.5f);
+
+            i = (i % QUAD_HITS_SECTORS + QUAD_HITS_SECTORS) % QUAD_HITS_SECTORS;   /* sector 0 straight ahead */
+
+            if (m->remembered[t][k])
+                nearest[i] = fminf(nearest[i], hypotf(forward, left));
+        }
+}
+#endif
+
 void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BASE_DIM],
                          const float prev_action[4], const float command[3],
                          float obs[QUAD_POLICY_OBS_DIM])
@@ -191,6 +247,9 @@ void quad_memory_observe(struct quad_memory *m, const float base[QUAD_MEMORY_BAS
 #endif
 #ifdef QUAD_FLOW_CLIMB_AT
     flow_climb_block(m, base, base + QUAD_MEMORY_PAPER_DIM, obs + QUAD_FLOW_CLIMB_AT);
+#endif
+#ifdef QUAD_HITS_AT
+    hits_block(m, base, ranges, obs + QUAD_HITS_AT);   /* after flow_velocity, which it reads */
 #endif
 
     for (int k = 0; k < QUAD_MEMORY_RANGES; k++)   /* the next decision's delta starts here */

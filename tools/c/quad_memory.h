@@ -1,7 +1,7 @@
 /* quad_memory.h: the memory inputs of quad_policy's observation, built from the sensors, the
    last rotor commands sent and the pilot's command as env.py (QuadEnv._observation:
    prev_action, range_delta) and real_room/sensors.py (Sensors.block: command, range_rate,
-   flow, flow_velocity, flow_position, flow_climb) build them. Which blocks the policy reads,
+   flow, flow_velocity, flow_position, flow_climb, hits) build them. Which blocks the policy reads,
    and where each sits in its observation, quad_params.h says (QUAD_<BLOCK>_AT).
 
    At the start of a flight quad_memory_reset(&m); then each decision
@@ -20,6 +20,13 @@
                                                             angular velocity (3), ranges */
 #define QUAD_MEMORY_FLOW QUAD_FLOW   /* the flow deck's flow x, y (rad/s), height (m), valid; or 0 */
 #define QUAD_MEMORY_BASE_DIM (QUAD_MEMORY_PAPER_DIM + QUAD_MEMORY_FLOW)  /* what the sensors give */
+#ifdef QUAD_HITS_AT
+#define QUAD_MEMORY_TAKES QUAD_HITS_TAKES            /* hits: the takes of the rays' hits it keeps */
+#define QUAD_MEMORY_HIT_RAYS QUAD_HITS_RAYS          /* and the horizontal rays of a take */
+#else
+#define QUAD_MEMORY_TAKES 1                          /* (no memory of hits: one slot, unused) */
+#define QUAD_MEMORY_HIT_RAYS 1
+#endif
 
 struct quad_memory {
     float ranges_prev[QUAD_MEMORY_RANGES];  /* the ranges reported at the last decision, m */
@@ -31,6 +38,10 @@ struct quad_memory {
     float bias[3];                          /* flow_velocity: the gyro's bias (track_bias), rad/s */
     float R_prev[9];                        /* and R at the last decision, row-major */
     int R_prev_seen;                        /* 0 until R is seen once: no turn to measure yet */
+    float hits[QUAD_MEMORY_TAKES][QUAD_MEMORY_HIT_RAYS][2];   /* hits: each take's, world frame, from the
+                                                                 drone, m */
+    int remembered[QUAD_MEMORY_TAKES][QUAD_MEMORY_HIT_RAYS];  /* and whether that ray saw something */
+    int decisions;                          /* decisions so far: a take every QUAD_MEMORY_EVERY */
 };
 
 void quad_memory_reset(struct quad_memory *m);

@@ -14,6 +14,9 @@
 
 static const float REACH[3] = {QUAD_SETPOINT_REACH};        /* m/s, (forward, left, up) */
 static const float RAYS[3 * QUAD_RANGES] = {QUAD_RAY_DIRECTIONS};   /* ray k at RAYS + 3 k */
+#ifdef QUAD_HITS_AT
+static const float SECTORS[3 * QUAD_HITS_SECTORS] = {QUAD_SECTOR_POINTING};   /* hits' sector k, heading frame */
+#endif
 
 void quad_track_reset(struct quad_track *t)
 {
@@ -21,8 +24,8 @@ void quad_track_reset(struct quad_track *t)
     for (int k = 0; k < 3; k++)
         t->ref[k] = t->gyro[k] = 0.0f;      /* the start is the way and the climb held */
     t->late[0] = t->late[1] = 0.0f;
-    t->v[0] = t->v[1] = 0.0f;
-    t->gyro_seen = t->v_seen = 0;
+    t->v[0] = t->v[1] = t->way[0] = t->way[1] = 0.0f;
+    t->gyro_seen = t->fused = t->braking = 0;
 }
 
 /* x limited to [lo, hi], as np.clip */
@@ -50,10 +53,21 @@ static float stopping_speed(float d)
     return sqrtf((a * tau) * (a * tau) + 2.0f * a * fmaxf(d - QUAD_PREVENT_MARGIN, 0.0f)) - a * tau;
 }
 
+/* v (3,) in place: the speed toward what a reading d m away along u sees capped at stopping_speed,
+   only the component along u cut; a reading at its cut-off sees nothing */
+static void cap(float v[3], float d, const float u[3])
+{
+    float excess = v[0] * u[0] + v[1] * u[1] + v[2] * u[2] - stopping_speed(d);
+
+    if (d < QUAD_SEEN && excess > 0.0f)
+        for (int j = 0; j < 3; j++)
+            v[j] -= excess * u[j];
+}
+
 /* prevention.prevent, v (3,) m/s (forward, left, up) in place: its climb capped below
    PREVENT_CEILING over the floor by the flow deck's height (no climb at all while it is blind),
-   then its speed toward each ray that sees something capped at stopping_speed, only the
-   component along the ray cut; two passes, since a cut along one ray can raise another's */
+   then cut by each ray, and each sector's nearest remembered hit (commanded.filtered), as rays
+   too; two passes, since a cut along one ray can raise another's */
 static void prevent(const float obs[QUAD_POLICY_OBS_DIM], float v[3])
 {
     const float *ranges = obs + RAYS_AT, *flow = obs + QUAD_FLOW_AT;   /* flow x, y, height, valid */
@@ -61,15 +75,14 @@ static void prevent(const float obs[QUAD_POLICY_OBS_DIM], float v[3])
     float below = QUAD_PREVENT_MARGIN + QUAD_PREVENT_CEILING - height;  /* m: stops at the ceiling */
 
     v[2] = fminf(v[2], flow[3] != 0.0f ? stopping_speed(below) : 0.0f);
-    for (int pass = 0; pass < 2; pass++)
-        for (int k = 0; k < QUAD_RANGES; k++) {
-            const float *u = RAYS + 3 * k;
-            float excess = v[0] * u[0] + v[1] * u[1] + v[2] * u[2] - stopping_speed(ranges[k]);
-
-            if (ranges[k] < QUAD_SEEN && excess > 0.0f)   /* a ray at its cut-off sees nothing */
-                for (int j = 0; j < 3; j++)
-                    v[j] -= excess * u[j];
-        }
+    for (int pass = 0; pass < 2; pass++) {
+        for (int k = 0; k < QUAD_RANGES; k++)
+            cap(v, ranges[k], RAYS + 3 * k);
+#ifdef QUAD_HITS_AT
+        for (int k = 0; k < QUAD_HITS_SECTORS; k++)
+            cap(v, obs[QUAD_HITS_AT + k], SECTORS + 3 * k);
+#endif
+    }
 }
 
 /* CommandedEnv.setpoint: the command the observation holds, moved by a clipped to [-1, 1]:
@@ -114,23 +127,22 @@ static void flow_velocity(struct quad_track *t, const float obs[QUAD_POLICY_OBS_
 }
 
 /* TrackPD.fused_velocity: (forward, left) m/s -> v (2,), the accelerometer's acceleration over
-   the floor integrated, pulled toward flow_velocity's over FUSE_TIME (FUSE_KEEP per decision) */
+   the floor integrated, pulled toward flow_velocity's: by the mean of the readings so far, then
+   over FUSE_TIME (FUSE_WEIGHT per decision) */
 static void fused_velocity(struct quad_track *t, const float obs[QUAD_POLICY_OBS_DIM], float yaw,
                            float v[2])
 {
     const float *R = obs, *acc = obs + 9;             /* R row-major, the specific force, body */
-    float flow[2], world[2], a[2];
+    float flow[2], world[2], a[2], w;
 
     flow_velocity(t, obs, flow);
+    t->fused++;
+    w = fmaxf(1.0f / (float)t->fused, QUAD_FUSE_WEIGHT);
     world[0] = R[0] * acc[0] + R[1] * acc[1] + R[2] * acc[2];   /* (R acc)_x, _y: the acceleration */
     world[1] = R[3] * acc[0] + R[4] * acc[1] + R[5] * acc[2];   /* across, gravity being vertical */
     turn(world, -yaw, a);
-    for (int k = 0; k < 2; k++) {
-        float kept = QUAD_FUSE_KEEP * (t->v[k] + QUAD_DT * a[k]);
-
-        t->v[k] = t->v_seen ? kept + (1.0f - QUAD_FUSE_KEEP) * flow[k] : flow[k];
-    }
-    t->v_seen = 1;
+    for (int k = 0; k < 2; k++)
+        t->v[k] = t->fused > 1 ? (1.0f - w) * (t->v[k] + QUAD_DT * a[k]) + w * flow[k] : flow[k];
     v[0] = t->v[0];
     v[1] = t->v[1];
 }
@@ -144,45 +156,50 @@ static float ray_velocity(const float obs[QUAD_POLICY_OBS_DIM], int k, float fal
     return r[k] < QUAD_SEEN ? -rates[k] : r[k + 1] < QUAD_SEEN ? rates[k + 1] : fallback;
 }
 
-/* TrackPD.__call__: the setpoint sp (3,) flown -> rotor commands cmd (4,). Across, a velocity
-   loop while the setpoint moves (or the deck is blind), the way held at a zero setpoint; the
-   climb held moves with sp's up. */
-static void track_pd(struct quad_track *t, const float obs[QUAD_POLICY_OBS_DIM], const float sp[3],
+/* TrackPD.__call__: the setpoint flown -> rotor commands cmd (4,). Across, a velocity loop
+   while the setpoint moves (or the deck is blind), the way held at a zero setpoint (its own way,
+   the velocity integrated, no leak: the start's, or where it stopped, under STOPPED, after the
+   stick was let go); the climb held moves with sp's up; blind with no floor
+   within the down ray's reach, it sinks at SINK. */
+static void track_pd(struct quad_track *t, const float obs[QUAD_POLICY_OBS_DIM], const float setpoint[3],
                      float cmd[4])
 {
     float yaw = atan2f(obs[3], obs[0]);               /* the heading of R */
-    float way[2] = {obs[QUAD_FLOW_POSITION_AT], obs[QUAD_FLOW_POSITION_AT + 1]};    /* m */
-    float climb = obs[QUAD_FLOW_CLIMB_AT];
+    float climb = obs[QUAD_FLOW_CLIMB_AT], sp[3] = {setpoint[0], setpoint[1], setpoint[2]};
     int sees = obs[QUAD_FLOW_VALID_AT] != 0.0f;
-    float v[2], vz, error[3] = {0.0f, 0.0f, 0.0f};    /* m/s; the way and climb errors, m */
+    float v[2], vz, moved[2], error[3] = {0.0f, 0.0f, 0.0f};   /* m/s; the way and climb errors, m */
 
     if (sees) {                                       /* the flow deck's velocity and climb rate */
         fused_velocity(t, obs, yaw, v);
         vz = t->hold.climb_seen ? (climb - t->hold.climb) / QUAD_DT : 0.0f;
     } else {                                          /* blind: the rays' rates, where they see */
+        if (!(obs[RAYS_AT + 5] < QUAD_SEEN))          /* no floor within the down ray's reach */
+            sp[2] = fminf(sp[2], -QUAD_SINK);
         v[0] = ray_velocity(obs, 0, sp[0]);           /* +x -x, +y -y, up down */
         v[1] = ray_velocity(obs, 2, sp[1]);
         vz = ray_velocity(obs, 4, sp[2]);
     }
+    turn(v, yaw, moved);
+    t->way[0] += QUAD_DT * moved[0];
+    t->way[1] += QUAD_DT * moved[1];
     t->hold.climb = climb;
     t->hold.climb_seen = 1;
     t->ref[2] = sees ? t->ref[2] + QUAD_DT * sp[2] : climb;   /* blind: held where it is */
     error[2] = climb - t->ref[2];
-    if (!sees || sp[0] * sp[0] + sp[1] * sp[1] > QUAD_MOVING * QUAD_MOVING) {
+    t->braking = sp[0] * sp[0] + sp[1] * sp[1] > QUAD_MOVING * QUAD_MOVING
+                 || (t->braking && v[0] * v[0] + v[1] * v[1] > QUAD_STOPPED * QUAD_STOPPED);
+    if (!sees || t->braking) {
         float dv[2];                                  /* flying the stick across: */
 
-        turn(way, yaw, t->ref);                       /* the way held is where it is now */
+        t->ref[0] = t->way[0];                        /* the way held is where it is now */
+        t->ref[1] = t->way[1];
         for (int k = 0; k < 2; k++)                   /* the PID's d term gives TRACK_GAIN */
             dv[k] = QUAD_TRACK_GAIN / QUAD_HOLD_D * (v[k] - sp[k]);
         quad_hold_pid(&t->hold, obs, dv, vz - sp[2], error, 0, cmd);
-    } else {                                          /* the way held, leaking as flow_position's */
-        float held[2];
+    } else {                                          /* the way held, in the heading frame */
+        float gap[2] = {t->way[0] - t->ref[0], t->way[1] - t->ref[1]};
 
-        t->ref[0] *= QUAD_POS_KEEP;
-        t->ref[1] *= QUAD_POS_KEEP;
-        turn(t->ref, -yaw, held);
-        error[0] = way[0] - held[0];
-        error[1] = way[1] - held[1];
+        turn(gap, -yaw, error);
         quad_hold_pid(&t->hold, obs, v, vz - sp[2], error, 0, cmd);
     }
 }

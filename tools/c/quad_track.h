@@ -19,7 +19,9 @@ struct quad_track {
     float gyro[3];           /* the gyro at the deck's last valid reading, rad/s */
     float late[2];           /* the flow velocity's low-passed rotation error, m/s */
     float v[2];              /* the fused velocity (forward, left), m/s */
-    int gyro_seen, v_seen;   /* 0 until the deck first sees: no gyro to compare, no velocity yet */
+    float way[2];            /* the way from the start (world frame), m: the velocity integrated */
+    int gyro_seen, fused;    /* 0 until the deck first sees: no gyro to compare; readings fused */
+    int braking;             /* the stick moved, or was let go and the drone has not stopped yet */
 };
 
 void quad_track_reset(struct quad_track *t);
