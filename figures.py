@@ -20,7 +20,7 @@ FIGURES = {   # what each figure of save_figures shows, for the lines evaluate.p
     "fig8": "roll, pitch, yaw and eq. (10) over the first flight (the paper's Fig. 8)",
     "fig7": "time flown and eq. (10) return of every flight (Fig. 7)",
     "rotors": "the four rotor commands over the first flight",
-    "trajectories": "every flight's path in the room, crashes marked"}
+    "trajectories": "every flight's path seen from above, the walls drawn, crashes marked"}
 CRASH_MARKERS = {"floor": "v", "wall": "s", "ceiling": "^"}   # the surface a crash hit
 PER_FLIGHT_BARS = 10           # Fig. 7: one bar per flight up to this many flights, else a summary
 BAR_KEYS = {"roll": "roll_deg", "pitch": "pitch_deg", "yaw rate": "yaw_rate_dps"}   # evaluate.BAR's
@@ -172,30 +172,28 @@ def draw_rotors(plt, all_results, scenario, source):
 
 
 def draw_paths(plt, all_results, scenario, source):
-    """3D paths of every flight in the room: starts, and crashes by the surface they hit."""
-    names = list(all_results)
-    fig = plt.figure(figsize=(5.2 * len(names), 5.6))
-    for j, name in enumerate(names):
+    """Every flight's path seen from above inside the room's walls, a 1 m grid to read distances
+    by: starts, and crashes marked by the surface they hit."""
+    names, h = list(all_results), quadenv.ROOM_HALF_WIDTH
+    fig, axes = plt.subplots(1, len(names), figsize=(4.8 * len(names), 5.4), squeeze=False, layout="constrained")
+    for ax, name in zip(axes[0], names):
         res = all_results[name]
-        ax = fig.add_subplot(1, len(names), j + 1, projection="3d")
+        ax.plot([-h, h, h, -h, -h], [-h, -h, h, h, -h], color="k", lw=2.5, label="the walls")
         for r in res:
-            ax.plot(*r["path"].T, lw=0.8, alpha=0.8)
-        ax.scatter(*np.array([r["path"][0] for r in res]).T, color="k", marker="o", s=12, label="start")
+            ax.plot(*r["path"][:, :2].T, lw=0.8, alpha=0.8)
+        ax.scatter(*np.array([r["path"][0, :2] for r in res]).T, color="k", marker="o", s=12, label="start", zorder=3)
         for surface, marker in CRASH_MARKERS.items():
-            hits = [r["crash_pos"] for r in res if r["crash_pos"] is not None
-                    and crash_surface(r["crash_pos"]) == surface]
+            hits = [r["crash_pos"] for r in res if r["crash_pos"] is not None and crash_surface(r["crash_pos"]) == surface]
             if hits:
-                ax.scatter(*np.array(hits).T, color="red", marker=marker, s=40,
+                ax.scatter(*np.array(hits)[:, :2].T, color="red", marker=marker, s=45, zorder=4,
                            label=f"crash into the {surface} ({len(hits)})")
-                for x, y, z in hits:          # a drop line to the floor shows where it was
-                    ax.plot([x, x], [y, y], [0, z], color="red", ls=":", lw=0.8)
-        ax.set(xlim=(-4.5, 4.5), ylim=(-4.5, 4.5), zlim=(0, 6), xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
-        ax.set_box_aspect((9, 9, 6), zoom=0.85)
+        ax.set(xlim=(-h - 0.4, h + 0.4), ylim=(-h - 0.4, h + 0.4), xticks=range(-4, 5), yticks=range(-4, 5),
+               xlabel="x (m)", ylabel="y (m)", aspect="equal")
+        ax.grid(alpha=0.3)
         ax.set_title(survived_label(name, res), fontsize=10)
-        ax.legend(loc="upper left", fontsize=8)
-    fig.suptitle(f"Paths in the 9 m x 9 m x 6 m room, {SCENARIO_TITLES[scenario]}\n"
+        ax.legend(loc="upper left", fontsize=7)
+    fig.suptitle(f"Paths seen from above in the 9 m x 9 m room, {SCENARIO_TITLES[scenario]}\n"
                  f"{controllers_line(names, source)}", fontsize=11)
-    fig.subplots_adjust(left=0.02, right=0.98, top=0.86, bottom=0.02, wspace=0.05)
     return fig
 
 
