@@ -124,13 +124,18 @@ def draw_fig8(plt, all_results, scenario, source, step_s, bar):
             axes[4].plot(t[-1], per_step[-1], "X", color=COLORS[name], ms=10, mec="k")
         axes[4].plot(t, per_step, color=COLORS[name])
     for ax, key in zip(axes, ("roll", "pitch", None, "yaw rate")):
-        if key:
-            line = ax.axhline(bar_lines[key], color="k", ls=":", lw=1)
-            mean = ax.plot([], [], color="gray", ls="--", lw=1)[0]
-            ax.legend([mean, line], [f"running mean |{key}| of the flight", f"the bar: that mean under "
-                                     f"{bar_lines[key]:g} {BAR_UNITS[key]} at the end"], loc="upper right", fontsize=8)
+        if key:   # the bar's limit on the flight's mean, named where it is drawn
+            ax.axhline(bar_lines[key], color="k", ls=":", lw=1)
+            ax.annotate(f"the bar: mean under {bar_lines[key]:g} {BAR_UNITS[key]}", (1.0, bar_lines[key]),
+                        xycoords=("axes fraction", "data"), ha="right", va="bottom", fontsize=8)
+    for k, (name, (t, angles, _, _)) in enumerate(traces.items()):   # how far each turned, how fast
+        axes[2].text(0.01, 0.93 - 0.1 * k, f"{name}: {angles[2][-1]:+.0f} deg in {t[-1]:.1f} s, a mean |yaw "
+                     f"rate| of {np.mean(np.abs(angles[3])):.0f} deg/s", transform=axes[2].transAxes,
+                     va="top", fontsize=8, color=COLORS[name])
     handles, labels = axes[0].get_legend_handles_labels()
     handles, labels = handles[:len(names)], labels[:len(names)]
+    handles += axes[0].plot([], [], color="gray", ls="--", lw=1)
+    labels.append("dashed: the running mean of its size over the flight")
     handles += axes[0].plot([], [], "^", color="gray", mec="k", ms=9)
     labels.append("leaves the scale here")
     handles += axes[4].plot([], [], "X", color="gray", mec="k", ms=10)
@@ -142,7 +147,7 @@ def draw_fig8(plt, all_results, scenario, source, step_s, bar):
     axes[4].set_xlabel("time (s)")
     axes[4].set_title("eq. (10) = (7) level + (8) ranges: up to +14 in the open, -14 per ray "
                       "within 1 m of a surface", fontsize=9)
-    fig.legend(handles, labels, loc="outside lower center", ncol=3, frameon=False)
+    fig.legend(handles, labels, loc="outside lower center", ncol=2, frameon=False)
     fig.suptitle(f"Fig. 8 analogue, {SCENARIO_TITLES[scenario]}: {FIRST_FLIGHT[scenario]} "
                  f"(seed {all_results[names[0]][0]['seed']}), scaled to {names[0]}\n"
                  f"{controllers_line(names, source)}", fontsize=11)

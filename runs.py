@@ -70,6 +70,8 @@ def start(prog):
         os.execv(sys.executable, [sys.executable, *sys.orig_argv[1:]])
     try:
         import mujoco  # noqa: F401  (it loads the OpenGL backend that MUJOCO_GL names)
+    except ModuleNotFoundError:
+        sys.exit(report_bad_input(prog, "MuJoCo is not installed here: pip install -r requirements.txt"))
     except Exception as e:
         if "MUJOCO_GL" not in os.environ:
             raise

@@ -1487,7 +1487,7 @@ def test_shipped_models_are_their_presets_and_the_robust_outflies_the_improved_i
                           (commanded, {"preset": "commanded"})):
         made_by = train.new_config(dict(given, seed=0), room.PLUG)   # python -m real_room.train --preset robust --seed 0
         newer = set(room.PAPER) - set(policy.meta["config"])           # settings it was made before: the memory's,
-        assert newer <= {"memory_time", "sectors"} and "hits" not in made_by["obs_extras"]   # unused without hits
+        assert newer <= {"memory_time", "sectors"} and not (newer and "hits" in made_by["obs_extras"])   # unused without hits
         assert {k: policy.meta["config"][k] for k in set(room.PAPER) - newer} == {k: made_by[k] for k in set(room.PAPER) - newer}
     assert make(**agent.env_kwargs).world is None      # kwargs: the paper's room
     survived = {}
@@ -1991,6 +1991,21 @@ def test_presets_robust_is_improved_in_a_widening_real_room_and_reward_picks_its
     assert train.default_out({"reward": "improved"}) == os.path.join("runs", "improved-seed0")
 
 
+def test_the_stress_test_flies_a_commanded_policy_at_a_zero_stick(monkeypatch):
+    from real_room import commanded, stress
+    cfg = train.new_config({"preset": "commanded", "seed": 0}, room.PLUG)
+    kwargs = dict(train.env_kwargs(cfg), residual=cfg["residual"])       # a checkpoint's env_kwargs
+    pilots, reset = [], commanded.CommandedEnv.reset
+    def reset_and_look(self, seed=None, options=None):
+        out = reset(self, seed, options)
+        pilots.append((self.pilot, self.command.tolist()))
+        return out
+    monkeypatch.setattr(commanded.CommandedEnv, "reset", reset_and_look)
+    cell = stress.stress_test({"c": (lambda seed: (lambda obs: np.zeros(3)), kwargs)}, 2, 300, ("nominal",))
+    assert pilots == [(None, [0.0, 0.0, 0.0])] * 2        # no training pilot: the stick held at zero
+    assert cell["nominal"]["c"]["survived"] == 2
+
+
 def test_stress_table_flies_every_condition_and_agrees_with_a_direct_flight(tmp_path, capsys):
     from real_room import stress
     seeds = {"test": evaluate.TEST_SEEDS, "wall": evaluate.WALL_SEEDS, "val": train.VALIDATION_SEED}
@@ -2074,6 +2089,8 @@ def test_an_interrupted_experiment_continues_to_the_results_of_an_uninterrupted_
     for s in cut_result["seeds"]:
         assert s["command"].startswith("python train.py --preset improved") and s["episodes"] == 3
         assert len(s["validations"]) == 3 and {"best", "last"} <= set(s)
+        assert all(isinstance(v[k], float) for v in s["validations"] for k in   # what the figures plot
+                   ("mean_abs_roll_deg", "mean_abs_pitch_deg", "mean_abs_yaw_rate_dps"))
         assert s["best"]["test"]["episodes"] == s["best"]["wall"]["episodes"] == 2   # the smoke's flights
     checkpoint = os.path.join(cut, "checkpoint.npz")
     before = os.path.getmtime(checkpoint)
@@ -2116,9 +2133,11 @@ def test_the_report_reads_only_results_and_computes_its_cells_from_them(tmp_path
             "0.50 | 46, 44 of 50 | 1.0 (0.5 to 1.5) |") in table
     assert "| pd: hand-tuned cascade PD | - | 10 of 10 | 1.2 | 0 | 1,000 | 0.50 | 50 of 50 | - |" in table
     rows = report.departures_table(results, ["earlier-stop", "last"]).splitlines()
-    assert rows[2].startswith("| nothing: the improved preset, its earlier stop rule | `earlier-stop` | 2 | "
+    assert rows[2].startswith("| nothing: the improved preset with the earlier stop rule (the class run) | `earlier-stop` | "
+                              "2 | "
                               "10, 10 of 10 | 4.0 (3.0 to 5.0) ") and rows[2].endswith("| 1 of 2 |")
-    assert rows[3] == ("| the last policy instead of the best (the earlier-stop runs) | `last` | 2 | 7, 10 of 10 | "
+    assert rows[3] == ("| the last policy instead of the best: earlier-stop's runs, no run of its own | `earlier-stop`, last | "
+                       "2 | 7, 10 of 10 | "
                        "7.0 (4.0 to 10.0) | 45 (40 to 50) | 20, 45 of 50 | 1.0 (0.5 to 1.5) | 2 (0 to 4) | 0 of 2 |")
     assert experiments.main(["--report", "--results-dir", str(folder)]) == 0   # your own results' page
     assert "| `improved` | 2 | 10, 10 of 10 | 4.0 (3.0 to 5.0) |" in open(folder / "RESULTS.md").read()
@@ -2156,6 +2175,25 @@ def test_a_damaged_results_file_is_named_in_one_line_and_nothing_is_written(tmp_
     assert err.count("\n") == 1 and str(path) in err and words in err, err
 
 
+def test_the_learning_verdict_counts_against_the_tuned_rule_by_hand():
+    from tools import report
+    rule = {"sticks, rough air": {"contact_free": 6, "rmse_mps": 0.40}, "wall at 1 m/s": {"contact_free": 20}}
+    def verdict(rough, wall, rmse):
+        seeds = [{"seed": i, "wall_minutes": 30.0 + i, "best": {"commanded": {"sticks, rough air": {"contact_free": c, "rmse_mps": e},
+                                                    "wall at 1 m/s": {"contact_free": w}}}}
+                 for i, (c, w, e) in enumerate(zip(rough, wall, rmse))]
+        return report.learning_verdict({"commanded-flights": {r: {"filter": c} for r, c in rule.items()},
+                                        "commanded": {"seeds": seeds}})
+    text = verdict((17, 18, 19), (19, 18, 20), (0.44, 0.50, 0.41))   # medians 18, 19, 0.44
+    assert text.startswith("Its 3 seeds (`python -m tools.experiments commanded`) trained 30.0, 31.0, 32.0 min")
+    assert "more on sticks, rough air (18 against 6); as many on 0 rows; fewer on wall at 1 m/s (19 against 20)" in text
+    assert "sticks, rough air at least 18 of 20, 18 (met)" in text and "at worst 1 below on wall at 1 m/s (met)" in text
+    assert "sticks, rough air 0.44 against 0.40" in text and "at worst +0.04 on sticks, rough air (met)" in text
+    text = verdict((17, 12, 19), (18, 18, 20), (0.44, 0.50, 0.46))   # medians 17, 18, 0.46
+    assert "17 (**not met**)" in text and "at worst 2 below on wall at 1 m/s (**not met**)" in text
+    assert "at worst +0.06 on sticks, rough air (**not met**)" in text
+
+
 def test_the_real_room_bar_counts_every_row_and_the_nominal_bar():
     from tools import report
     from real_room import stress
@@ -2171,7 +2209,10 @@ def test_the_real_room_bar_counts_every_row_and_the_nominal_bar():
     table = report.real_room_bar_table({"seeds": seeds}).splitlines()
     assert table[-1] == "| **passes the bar** |  | **yes** | no | no |"
     assert "| gusts 4 m/s RMS | 19/20 | 19/20 | 20/20 | 20/20 |" in table
-    assert "| drift on the test starts: mean speed, time within 1 m of the start | - | 0.25 m/s, 75% |" in table[-3]
+    clean = [c for c in stress.REAL_ROOM_BAR if c not in ("gusts 4 m/s RMS", "all of the above")]
+    assert f"| {', '.join(clean)} | 19/20 | 20/20 each | 20/20 each | 20/20 each |" in table   # one row for these
+    assert not any(row.startswith(f"| {clean[0]} |") for row in table)
+    assert "| drift on the nominal row's starts: mean speed, time within 1 m of the start | - | 0.25 m/s, 75% |" in table[-3]
     row = report.real_room_table({"robust": {"seeds": seeds}}, ["robust"]).splitlines()[2]
     assert row.startswith(f"| {report.REAL_ROOM['robust']} | `robust` | 1 of 3 | 19, 20, 20 | "
                           "19, 20, 20 | 20, 17, 20 |"), row
@@ -2209,9 +2250,30 @@ def test_every_pointer_of_the_docs_names_a_file_and_a_name_that_exist():
         for image in re.findall(r"!\[[^]]*\]\(([^)]+)\)", text):
             assert os.path.isfile(os.path.join(HERE, image)), f"{doc} shows {image}, which is not here"
     assert len(open(os.path.join(HERE, "README.md")).read().splitlines()) <= 250   # a front door
-    drawn = open(os.path.join(HERE, "tools", "report.py")).read()   # each figure of results/ shown is
-    for name in re.findall(r"\]\(results/(\w+\.png)\)", open(os.path.join(HERE, "RESULTS.md")).read()):
-        assert f'drawn["{name}"]' in drawn, f"RESULTS.md shows results/{name}: the report does not redraw it"
+
+
+PRETRAINED_FIGURES = {   # pretrained/NAME.png that the docs show: the command they name that draws it
+    "fig8.png": "python evaluate.py --checkpoint pretrained/improved.npz",            # its fig8_test.png
+    "trajectories.png": "python evaluate.py --checkpoint pretrained/improved.npz",    # trajectories_test.png
+    "paper_fig8.png": "python evaluate.py --checkpoint runs/experiments/paper/seed0/checkpoint.npz",
+    "paper_rotors.png": "python evaluate.py --checkpoint runs/experiments/paper/seed0/checkpoint.npz",
+    "coverage.png": "python -m tools.watch --coverage",
+}
+
+
+def test_the_docs_show_only_figures_that_a_command_draws():
+    from tools import report
+    docs = {doc: open(os.path.join(HERE, doc)).read() for doc in ("README.md", "WALKTHROUGH.md", "RESULTS.md")}
+    shown = {(doc, image) for doc, text in docs.items() for image in re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)}
+    assert len(shown) >= 8, shown
+    for doc, image in shown:
+        folder, name = os.path.split(image)
+        if folder == "results":
+            assert name in report.FIGURES, f"{doc} shows {image}: python -m tools.experiments --report does not draw it"
+        else:
+            assert folder == "pretrained" and name in PRETRAINED_FIGURES, f"{doc} shows {image}: no command draws it"
+            assert any(PRETRAINED_FIGURES[name] in " ".join(text.split()) for text in docs.values()), \
+                f"{doc} shows {image}, and no doc names `{PRETRAINED_FIGURES[name]}`, which draws it"
 
 
 def test_every_command_of_the_docs_names_a_program_that_exists():
@@ -2229,6 +2291,42 @@ def test_every_command_of_the_docs_names_a_program_that_exists():
         for script in re.findall(r"python (\w+\.py)", text):
             assert os.path.isfile(os.path.join(HERE, script)), (doc, script)
     assert {"tools.experiments", "real_room.stress", "real_room.commanded_eval", "tools.watch"} <= said
+
+
+def test_the_walkthroughs_answers_say_what_its_commands_print_in_the_order_it_is_taught(capsys):
+    """Part 1's reward question: its command run as written, its numbers computed here by eq. (8)
+    and held to the answer's words; the exercises numbered in the order they come, as the plan
+    lists them; the lesson's minutes one after another, 90 in all."""
+    text = open(os.path.join(HERE, "WALKTHROUGH.md")).read()
+    step = text[text.index("Check yourself: a drone hovers level"):]
+    code = re.search(r'```\npython -c "\n(.*?)"\n```', step, re.S).group(1)
+    answer = step[step.index("<summary>Answer</summary>"):step.index("</details>")]
+    capsys.readouterr()
+    exec(code, {})
+    lines = capsys.readouterr().out.splitlines()
+    printed = [re.fullmatch(r"(\[.*?\]) (\[.*?\]) (\S+)", line).groups() for line in lines]
+    (centre, centre_ranges, centre_r), (wall, wall_ranges, wall_r) = [
+        (ast.literal_eval(p), np.array(ast.literal_eval(d)), float(r)) for p, d, r in printed]
+    assert centre == [0.0, 0, 3] and wall == [4.0, 0, 3]
+    for ranges, r in ((centre_ranges, centre_r), (wall_ranges, wall_r)):   # eq. (8) of the readings, level
+        assert r == pytest.approx(range_reward(ranges), abs=0.02)
+    assert f"{centre_r:.2f} per step" in answer and f"{centre_ranges.min():.2f} m" in answer
+    under = wall_ranges[wall_ranges < 1.0]
+    assert f"{len(under)} rays read under 1 m" in answer and f"{wall_r:.2f} per step" in answer
+    assert f"({under[0]:.1f} m)" in answer and f"({under[1]:.2f} and {under.max():.2f} m)" in answer
+    steps = round(quadenv.COLLISION_PENALTY / -wall_r)                  # the crash's cost, in steps by the wall
+    assert f"{steps} steps, {steps * QuadEnv().dt:.2f} s" in answer
+    sizes = json.load(open(os.path.join(HERE, "results", "export.json")))["policies"]["improved"]["actor"]
+    assert f"(`QUAD_SIZES`: {', '.join(map(str, sizes))})" in text      # part 6: the shipped policy's layers
+    from tools import report
+    numbers = [int(n) for n in re.findall(r"^### (\d+)\. ", text, re.M)]
+    assert numbers == list(range(1, len(numbers) + 1)), "exercises out of order"
+    headings = dict(re.findall(r"^### (\d+)\. (.+)$", text, re.M))
+    assert [(n, t) for n, t, _ in report.WALKTHROUGH_EXERCISES] == [
+        (n, headings[str(n)]) for n, _, _ in report.WALKTHROUGH_EXERCISES]
+    plan = text[text.index("| minutes | what | who |"):]
+    spans = [(int(a), int(b)) for a, b in re.findall(r"^\| (\d+) to (\d+) \|", plan.split("\n\n")[0], re.M)]
+    assert spans[0][0] == 0 and spans[-1][1] == 90 and all(b == a for (_, b), (a, _) in zip(spans, spans[1:]))
 
 
 def test_the_readmes_snippet_builds_every_shipped_checkpoints_environment():
@@ -3407,7 +3505,8 @@ def test_the_filter_caps_the_speed_toward_a_wall_at_its_stopping_speed_and_lets_
     ranges[0] = 1.0                            # something 1 m ahead (+x), nothing else seen
     slanted = prevention.prevent([1.5, 1.0, 0.0], ranges, directions, 2.0)
     assert slanted.tolist() == pytest.approx([prevention.stopping_speed(1.0), 1.0, 0.0])   # slides along +y
-    assert f"about {prevention.stopping_speed(1.0):.2f} m/s at a = 2" in open(os.path.join(HERE, "WALKTHROUGH.md")).read()   # exercise 16
+    answer = open(os.path.join(HERE, "WALKTHROUGH.md")).read()   # exercise 16's
+    assert f"margin of\n{k['margin']:g} m" in answer and f"about {prevention.stopping_speed(2.0):.2f} m/s at a = 2" in answer
     assert prevention.prevent([-1.5, 0.0, 0.3], ranges, directions, 2.0).tolist() == [-1.5, 0.0, 0.3]   # away
     assert prevention.prevent([0, 0, 0.5], np.full(14, 3.0), directions, None)[2] == 0.0   # blind: no climb
     assert prevention.prevent([0, 0, 0.5], np.full(14, 3.0), directions, k["ceiling"])[2] == pytest.approx(0.0)
@@ -3488,7 +3587,7 @@ def test_a_commanded_residual_of_zero_action_flies_as_the_filter_does():
 def test_the_memory_of_hits_keeps_a_pillar_the_rays_no_longer_see_where_it_is_and_then_forgets_it():
     """Flying across in front of a pillar: once no ray sees it, the nearest remembered hit in its
     sector is its surface, carried along by the flow deck's dead reckoning, until memory_time."""
-    e = commanded_env(world={"pillars": 1, "pillar_radius": 0.2}, obs_extras=room.COMMANDED["obs_extras"] + ",hits",
+    e = commanded_env(world={"pillars": 1, "pillar_radius": 0.2}, obs_extras=room.COMMANDED["obs_extras"],
                       memory_time=2.0, residual=0.0)
     e.world.pinned = [[1.5, -1.5]]                                 # 1.3 m ahead of the start, surface to centre
     obs, info = e.reset(seed=1, options={"pos": [0.0, -1.5, 2.5], **STILL, "quat": LEVEL, "command": [0.0, 0.8, 0.0]})
@@ -3554,7 +3653,7 @@ def test_a_commanded_row_sums_its_flights_as_the_row_says():
                 "squared_errors": [0.01]},
                {"contact_free": True, "drift_m": 0.4, "mean_speed": 0.2, "yaw_rate_dps": 6.0, "closest_m": 0.9}]
     cell = ce.summarise(flights)    # by hand: medians of drift and closest, RMSE over the three decisions
-    assert cell == {"contact_free": 2, "flights": 3, "drift_m": 0.4, "mean_speed": pytest.approx(0.2),
+    assert cell == {"contact_free": 2, "flights": 3, "drift_m": 0.4, "worst_drift_m": 0.6, "mean_speed": pytest.approx(0.2),
                     "yaw_rate_dps": pytest.approx(4.0), "closest_m": 0.5, "rmse_mps": pytest.approx(math.sqrt(0.07))}
 
 

@@ -7,9 +7,10 @@ results/improved.json). Like train.py it validates on 10 Table III starts of see
 (every VALIDATE_EVERY s of training, on the budget's clock) and keeps the best (runs.best);
 then evaluate.py flies the best and the last from the test and wall starts, as every other
 controller. It writes ppo-paper.json and ppo-improved.json into runs/results/
-(--results-dir results for the committed ones). Optional: it needs
+(--results-dir results for the committed ones). Optional: it needs PyTorch's CPU wheel and SB3,
 
-    pip install torch==2.13.0 stable-baselines3
+    pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+    pip install stable-baselines3
 """
 import argparse
 import io
@@ -28,7 +29,8 @@ if __name__ == "__main__":
 import evaluate  # noqa: E402
 import train  # noqa: E402
 
-INSTALL = "pip install torch==2.13.0 stable-baselines3"
+INSTALL = ("pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu, "   # the CPU wheel
+           "then pip install stable-baselines3")
 IDS = {"paper": "QuadRoom-v0", "improved": "QuadRoomImproved-v0"}   # preset: its Gymnasium id
 SEEDS = (0, 1, 2)
 VALIDATE_EVERY = 20.0     # s of training between validations

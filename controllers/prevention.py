@@ -18,7 +18,8 @@ import numpy as np
 import env as quadenv
 from evaluate import SEEN
 
-PREVENTION = {"margin": 0.5, "accel": 2.0, "delay": 0.7,   # m, m/s^2, s: tuned on the training pilots
+PREVENTION = {"margin": 1.1, "accel": 2.0, "delay": 0.7,   # m, m/s^2, s: searched on the training pilots
+                                                          # (python -m real_room.filter_search)
               "ceiling": 3.5}   # m over the floor: the flow deck reads to 4 m, and flies blind above
 
 

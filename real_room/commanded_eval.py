@@ -47,6 +47,9 @@ ROWS = {
     "sticks, wind 4 m/s": (40.0, {"wind": 4.0}, None),
 }
 CONTROLLERS = ("pd", "filter", "policy")
+# what learning must show against the tuned rule, judged on the median of the policy's seeds: more
+# in rough air, where the rule cannot get through; nowhere more than one flight fewer; as close a flight
+GOAL = {"row": "sticks, rough air", "contact_free": 18, "fewer_at_most": 1, "rmse_within_mps": 0.05}
 
 
 def level(yaw):
@@ -130,10 +133,11 @@ def along_speed(pos, dt, along):
 
 
 def summarise(flights):
-    """A row's cell for one controller: contact-free of N, medians of closest approach and drift,
-    means of speed along the wall and yaw rate, the RMSE over every settled decision of its flights."""
+    """A row's cell for one controller: contact-free of N, medians of closest approach and drift, the
+    worst drift, means of speed along the wall and yaw rate, the RMSE over every settled decision."""
     cell = {"contact_free": sum(f["contact_free"] for f in flights), "flights": len(flights),
             "drift_m": float(np.median([f["drift_m"] for f in flights])),
+            "worst_drift_m": float(max(f["drift_m"] for f in flights)),
             "mean_speed": float(np.mean([f["mean_speed"] for f in flights])),
             "yaw_rate_dps": float(np.mean([f["yaw_rate_dps"] for f in flights]))}
     for key in ("closest_m", "along_mps"):
@@ -200,7 +204,7 @@ def cell_text(cell, row):
     speed along the wall; sticks: RMSE and yaw rate), here and in RESULTS.md."""
     parts = [f"{cell['contact_free']}/{cell['flights']}"]
     if row.startswith("hover"):
-        parts.append(f"drift {cell['drift_m']:.2f} m, {cell['mean_speed']:.2f} m/s")
+        parts.append(f"drift {cell['drift_m']:.2f} m (worst {cell['worst_drift_m']:.2f}), {cell['mean_speed']:.2f} m/s")
     if "closest_m" in cell:
         parts.append(f"closest {cell['closest_m']:.2f} m")
     if row.startswith("30 deg"):

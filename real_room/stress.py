@@ -10,6 +10,7 @@ policy corrects), random.
 import argparse
 import os
 import sys
+import textwrap
 
 import numpy as np
 
@@ -76,7 +77,8 @@ def stress_test(controllers, flights, max_steps, conditions=tuple(STRESS), each=
         cells[condition] = {}
         for name, (make, kwargs) in controllers.items():
             env = stress_env(kwargs, condition, max_steps)
-            results = [evaluate.run_episode(env, make(seed), seed, {"init": "test"}) for seed in seeds]
+            zero_stick = {"command": (0.0, 0.0, 0.0)} if kwargs.get("reward") == "commanded" else {}   # a hold
+            results = [evaluate.run_episode(env, make(seed), seed, {"init": "test", **zero_stick}) for seed in seeds]
             if each is not None:
                 each[condition, name] = results
             s = evaluate.summarise(results)
@@ -113,26 +115,29 @@ def flight_lines(name, results):
 
 
 def stress_figure(cells, seconds, sources):
-    """A heatmap: a row per controller, a column per condition, n/N contact-free in each cell;
-    sources: {controller: its checkpoint}, named beside its row. The figure, to save."""
+    """A heatmap laid out as the stress table: a row per condition, a column per controller, n/N
+    contact-free in each cell, and its colour key; sources: {controller: its checkpoint}, named
+    under its column. The figure, to save."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     conditions, names = list(cells), list(next(iter(cells.values())))
-    share = np.array([[cells[c][n]["survived"] / cells[c][n]["flights"] for c in conditions] for n in names])
-    fig, ax = plt.subplots(figsize=(1.0 + 0.62 * len(conditions), 1.6 + 0.5 * len(names)))
-    ax.imshow(share, cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
-    for i, n in enumerate(names):
-        for j, c in enumerate(conditions):
-            cell = cells[c][n]
-            ax.text(j, i, f"{cell['survived']}/{cell['flights']}", ha="center", va="center", fontsize=7)
-    ax.set_xticks(range(len(conditions)), conditions, rotation=50, ha="right", fontsize=8)
-    ax.set_yticks(range(len(names)), [f"{n} ({sources[n]})" if n in sources else f"{n}: {TEXT[n]}"
-                                      for n in names], fontsize=8)
+    share = np.array([[cells[c][n]["survived"] / cells[c][n]["flights"] for n in names] for c in conditions])
+    fig, ax = plt.subplots(figsize=(3.0 + 1.7 * len(names), 1.6 + 0.45 * len(conditions)), layout="constrained")
+    image = ax.imshow(share, cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
+    for (i, j), s in np.ndenumerate(share):
+        dark = np.dot(image.cmap(s)[:3], (0.299, 0.587, 0.114)) < 0.5     # luminance: light text on dark cells
+        cell = cells[conditions[i]][names[j]]
+        ax.text(j, i, f"{cell['survived']}/{cell['flights']}", ha="center", va="center", fontsize=11,
+                color="white" if dark else "black")
+    ax.xaxis.tick_top()
+    said = lambda n: textwrap.fill(sources.get(n, TEXT.get(n, "")), 20, break_long_words=False)
+    ax.set_xticks(range(len(names)), [f"{n}\n{said(n)}" for n in names], fontsize=9)
+    ax.set_yticks(range(len(conditions)), conditions, fontsize=10)
+    fig.colorbar(image, ax=ax, shrink=0.6, label="share of the flights contact-free")
     flights = next(iter(cells["nominal"].values()))["flights"]
-    ax.set_title(f"Stress test: flights contact-free for {seconds:g} s of {flights} Table III starts "
-                 f"(seeds {STRESS_SEEDS}-{STRESS_SEEDS + flights - 1})", fontsize=10)
-    fig.tight_layout()
+    fig.suptitle(f"Stress test: flights contact-free for {seconds:g} s of {flights} Table III starts "
+                 f"(seeds {STRESS_SEEDS}-{STRESS_SEEDS + flights - 1})", fontsize=11)
     return fig
 
 

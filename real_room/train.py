@@ -58,10 +58,11 @@ ROBUST = dict(IMPROVED, world="real-room",  # wind, gusts, mass, thrust, lag, no
 # deck's PD tracks a setpoint and the agent moves the setpoint off the command to keep off what
 # the rays see (real_room/commanded.py), trained on the pilots of commanded.PILOTS
 COMMANDED = dict(ROBUST, reward="commanded",  # its own reward: tracking, clearance, the crash
-                 obs_extras="command,range_rate,flow,flow_velocity,flow_position,flow_climb",
+                 obs_extras="command,range_rate,flow,flow_velocity,flow_position,flow_climb,hits",
+                 memory_time=6.0,  # s: the rays' hits remembered, as the filter's search chose
                  residual=0.25,    # m/s: a correction on the rule-based filter's setpoint (0.5 flew worse)
                  hold_weight=0.0, confirm_starts=0,
-                 episodes=1800)    # 22.6 to 24.3 min on one core (results/commanded.json)
+                 episodes=1800)    # 31.3 to 31.8 min on one core, two at a time (results/commanded.json)
 PRESETS = {"paper": PAPER, "improved": IMPROVED, "robust": ROBUST, "commanded": COMMANDED}
 
 

@@ -28,9 +28,9 @@ from real_room.train import env_of  # noqa: E402
 from tools import report  # noqa: E402
 
 IMPROVED = ["--preset", "improved"]
-# the improved preset with its earlier stop rule, which the ablations were measured on: the best
-# policy of the run, kept until 4 more checks have not beaten it, its confirmation at the bar's
-# share of the wall starts (27 of 30)
+# the improved preset with its earlier stop rule, which the ablations were measured on (the
+# walkthrough's class run): the best policy of the run, kept until 4 more checks have not beaten
+# it, its confirmation at the bar's share of the wall starts (27 of 30)
 EARLIER_STOP = IMPROVED + ["--stop-after", "5", "--confirm-wall-share", "0.9"]
 ROBUST = ["--preset", "robust"]
 
@@ -182,7 +182,8 @@ def evaluate_run(out, episodes=evaluate.EPISODES, stressed=False):
     result = {"seed": cfg["seed"], "episodes": int(log[-1]["episode"]), "steps": int(log[-1]["steps"]),
               "wall_minutes": float(log[-1]["wall_seconds"]) / 60,
               "validations": [{k: v.get(k) for k in ("episode", "steps", "wall", "score", "survived", "episodes",
-                                                     "mean_paper_return", "world_survived", "passes", "confirmed")}
+                                                     "mean_paper_return", "mean_abs_roll_deg", "mean_abs_pitch_deg",
+                                                     "mean_abs_yaw_rate_dps", "world_survived", "passes", "confirmed")}
                               for v in runs.read_validations(out)]}
     for which, file in (("best", "best.npz"), ("last", "checkpoint.npz")):
         path = os.path.join(out, file)

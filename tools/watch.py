@@ -59,7 +59,7 @@ def save_coverage_figure(out):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), layout="constrained")
     for ax, layout in zip(axes, ("a", "b")):
         e = quadenv.QuadEnv(layout=layout)
         _, info = e.reset(seed=0, options=COVERAGE_POSE)
@@ -79,12 +79,11 @@ def save_coverage_figure(out):
                title=f"layout {layout.upper()}: {e.n_ranges} rangefinders, {e.n_ranges - 2} in this view")
     handles = [plt.Line2D([], [], color="tab:red"), plt.Line2D([], [], color="tab:blue")]
     fig.legend(handles, ["ray reads under 1 m (eq. (8) scores -14)", "ray reads 1 to 3 m (3: nothing within reach)"],
-               loc="lower center", ncol=2, frameon=False)
+               loc="outside lower center", ncol=2, frameon=False)
     x, y, _ = COVERAGE_POSE["pos"]
-    fig.suptitle(f"Coverage near a corner (cf. Fig. 3c, 3d), from above: walls at x, y = "
+    fig.suptitle(f"Coverage near a corner (cf. Fig. 3c, 3d), from above\nwalls at x, y = "
                  f"{quadenv.ROOM_HALF_WIDTH:g} m, the drone {quadenv.ROOM_HALF_WIDTH - x:.1f} m and "
                  f"{quadenv.ROOM_HALF_WIDTH - y:.1f} m from them (up and down rays not shown)", fontsize=11)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
     path = figures.savefig(fig, out, "coverage.png")
     plt.close(fig)
     return path
