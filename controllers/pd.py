@@ -64,7 +64,7 @@ class HoldPD:
     the walls' push."""
 
     def __init__(self, dt, at, walls=True):
-        self.dt, self.at, self.walls = dt, at, walls
+        self.dt, self.walls = dt, walls
         self.blind_at, self.v_at, self.way_at, self.climb_at = at["valid"], at["velocity"], at["way"], at["climb"]
         self.reset()
 

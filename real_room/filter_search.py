@@ -37,10 +37,10 @@ FLIGHTS = 60
 def search_env(memory_time):
     """The commanded preset's training environment, the filter's setpoint flown as it is; with a
     memory of memory_time s, or without one (None)."""
-    cfg, extras = dict(room.COMMANDED, residual=0.0), room.COMMANDED["obs_extras"].replace(",hits", "")
+    cfg = dict(room.COMMANDED, residual=0.0)
     if memory_time is None:
-        return room.make_env(dict(cfg, obs_extras=extras))
-    return room.make_env(dict(cfg, obs_extras=extras + ",hits", memory_time=memory_time))
+        return room.make_env(dict(cfg, obs_extras=cfg["obs_extras"].replace(",hits", "")))
+    return room.make_env(dict(cfg, memory_time=memory_time))
 
 
 def fly(env, k, seed):
@@ -69,9 +69,13 @@ def point_numbers(point, flights):
             "rmse_mps": math.sqrt(np.mean(errors)) if errors else None}
 
 
+def rank(point):
+    """A point's place, best first: the most contact-free flights, then the smallest RMSE."""
+    return -point["contact_free"], math.inf if point["rmse_mps"] is None else point["rmse_mps"]
+
+
 def best_point(points):
-    """The most contact-free flights, then the smallest RMSE."""
-    return max(points, key=lambda p: (p["contact_free"], -(p["rmse_mps"] or math.inf)))
+    return min(points, key=rank)
 
 
 def search(flights=FLIGHTS, jobs=1):

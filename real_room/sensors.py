@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 import env as quadenv
-from controllers import prevention
+from controllers import pd, prevention
 from evaluate import SEEN
 
 NAMES = ("command", "range_rate", "flow", "flow_velocity", "flow_position", "flow_climb", "hits")
@@ -218,8 +218,7 @@ class Sensors:
             self.remembered[take] = d < SEEN
         self.decisions += 1
         yaw = math.atan2(R[1, 0], R[0, 0])
-        x, y = self.hits[self.remembered].T
-        forward, left = math.cos(yaw) * x + math.sin(yaw) * y, -math.sin(yaw) * x + math.cos(yaw) * y   # heading frame
+        forward, left = pd.turn(self.hits[self.remembered].T, -yaw)     # the heading frame
         # sector i holds the bearings within half a sector of i sectors to the left: the rays (every
         # 45 deg) point into the middle of one, not at a border that rounding would move them over
         sector = np.floor(np.arctan2(left, forward) * (self.sectors / (2 * math.pi)) + 0.5).astype(int) % self.sectors

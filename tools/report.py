@@ -22,7 +22,7 @@ import evaluate
 import runs
 import figures
 import train
-from real_room import commanded_eval, stress
+from real_room import commanded_eval, filter_search, stress
 
 BASELINES = ("random", "pd")       # evaluate.py's controllers that need no training
 RESULT_ROWS = ("paper", "improved", "robust")     # the results table, after the baselines
@@ -312,16 +312,8 @@ def real_room_table(results, names=tuple(REAL_ROOM)):
 
 
 def stress_rows(cells):
-    """The stress test's cells within the robust preset's training ranges: the table's and the figure's rows."""
+    """The stress test's cells within the robust preset's training ranges: the heatmap's rows."""
     return {condition: row for condition, row in cells.items() if not condition.startswith("beyond")}
-
-
-def stress_table(cells):
-    """The stress test within the robust preset's training ranges: a row per condition, a column per
-    controller, n/N contact-free."""
-    names = list(cells["nominal"])
-    return markdown(["condition", *names], [[condition, *[f"{row[n]['survived']}/{row[n]['flights']}" for n in names]]
-                                            for condition, row in stress_rows(cells).items()])
 
 
 def export_table(export):
@@ -507,7 +499,7 @@ def filter_search_table(results):
     """The rule's search (python -m real_room.filter_search): the filter as first written, then the
     three best points, the chosen one first."""
     search = need(results, "filter-search")[0]
-    order = sorted(search["points"], key=lambda p: (-p["contact_free"], p["rmse_mps"] or math.inf))
+    order = sorted(search["points"], key=filter_search.rank)
     old = [p for p in search["points"] if p["memory_time"] is None]
     cell = lambda p: [f"{p['margin']:g}", f"{p['accel']:g}", f"{p['delay']:g}",
                       "none" if p["memory_time"] is None else f"{p['memory_time']:g}",
@@ -538,7 +530,7 @@ def blocks(results):
     """{marker: the text under it} of every block the docs hold."""
     out = {"results": results_table(results), "departures": departures_table(results),
            "time to a policy": time_to_policy_table(need(results, "improved")[0]),
-           "paper failure": paper_failure(results), "stress": stress_table(need(results, "stress")[0]),
+           "paper failure": paper_failure(results),
            "real-room bar": real_room_bar_table(need(results, "robust")[0]), "real room": real_room_table(results),
            "open questions": open_questions_table(results), "export": export_table(need(results, "export")[0]),
            "bench": bench_in_short(results), "commanded": commanded_table(results),
